@@ -1,0 +1,91 @@
+"""The true simulator of every environment as a batched world model (for GT-RS, GT-CEM and iLQG)."""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from tensordict.utils import NestedKey
+
+from torchrl_mbrl.envs.functional import _check_last_dim, reward_module, termination_module
+from torchrl_mbrl.envs.registry import env_spec
+
+__all__ = ["GroundTruthDynamics", "ground_truth_model"]
+
+
+class GroundTruthDynamics(TensorDictModuleBase):
+    """Next observations from the true simulator, for any batch of (observation, action) pairs.
+
+    The simulator state is rebuilt from each observation as MBBL's ground-truth planners did (unobserved
+    root coordinates set to 0; MuJoCo warm starts not restored), then advanced by one transition. MuJoCo
+    environments run all rows on a thread pool through ``mujoco.rollout`` (each action held for
+    ``frame_skip`` physics steps) and are not differentiable; classic-control environments run their
+    dynamics vectorised in torch and are.
+
+    Args:
+        name: an environment of :data:`~torchrl_mbrl.envs.ENV_NAMES`.
+        num_threads: MuJoCo rollout threads (default: all cores).
+        observation_key / action_key: the entries read.
+        next_observation_key: the entry written, ``("next", "observation")`` by default.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> model = GroundTruthDynamics("Pendulum")
+        >>> td = TensorDict(observation=torch.tensor([[1.0, 0.0, 0.0]]), action=torch.zeros(1, 1), batch_size=[1])
+        >>> model(td)["next", "observation"].shape
+        torch.Size([1, 3])
+    """
+
+    def __init__(
+        self,
+        name: str,
+        *,
+        num_threads: int | None = None,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        next_observation_key: NestedKey = ("next", "observation"),
+    ):
+        super().__init__()
+        self.definition = env_spec(name)
+        self.simulator = self.definition.make_simulator(num_threads=num_threads)
+        self.in_keys = [observation_key, action_key]
+        self.out_keys = [next_observation_key]
+
+    def predict(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``(..., obs_dim), (..., action_dim) -> (..., obs_dim)``; the leading dimensions must match."""
+        d = self.definition
+        _check_last_dim(observation, d.observation_dim, "observation", d.name)
+        _check_last_dim(action, d.action_dim, "action", d.name)
+        if observation.shape[:-1] != action.shape[:-1]:
+            raise ValueError(
+                f"{d.name}: observation batch {tuple(observation.shape[:-1])} and action batch "
+                f"{tuple(action.shape[:-1])} differ"
+            )
+        lead = observation.shape[:-1]
+        obs = observation.reshape(-1, d.observation_dim)
+        act = action.reshape(-1, d.action_dim)
+        if obs.dtype == torch.float32:
+            # classic dynamics in float64 like the live episode; MuJoCo runs in float64 anyway
+            nxt = self.simulator.predict(obs.double(), act.double()).to(observation.dtype)
+        else:
+            nxt = self.simulator.predict(obs, act)
+        return nxt.reshape(*lead, d.observation_dim)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs_key, act_key = self.in_keys
+        tensordict.set(self.out_keys[0], self.predict(tensordict.get(obs_key), tensordict.get(act_key)))
+        return tensordict
+
+
+def ground_truth_model(name: str, *, num_threads: int | None = None) -> TensorDictSequential:
+    """Reward, true dynamics and termination in the layout of a collected transition.
+
+    Reads ``"observation"`` and ``"action"``; writes ``("next", "reward")`` (from the start observation),
+    ``("next", "observation")`` and ``("next", "terminated")``, the same entries a learned world model
+    writes, so planners run on true or learned dynamics alike.
+    """
+    return TensorDictSequential(
+        reward_module(name, reward_key=("next", "reward")),
+        GroundTruthDynamics(name, num_threads=num_threads),
+        termination_module(name, observation_key=("next", "observation"), terminated_key=("next", "terminated")),
+    )

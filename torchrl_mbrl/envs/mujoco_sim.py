@@ -1,0 +1,285 @@
+"""MuJoCo simulators of the suite: one live episode, and the batched ground-truth model on the same model.
+
+The live episode steps one ``MjData`` (``mj_step`` repeated ``frame_skip`` times). The ground-truth model
+rebuilds every state from its observation as MBBL did (unobserved root coordinates set to 0, nothing else
+restored), then rolls all of them forward at once on a thread pool with ``mujoco.rollout``, each action
+held for ``frame_skip`` physics steps. Observation terms that are not plain ``qpos``/``qvel`` (Reacher's
+fingertip offset, the fixed Swimmer's tip velocity, Humanoid's inertias and forces) are read from MuJoCo at
+the new state, on one ``mujoco.batch.Batch`` for the whole batch.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+import mujoco
+import numpy as np
+import torch
+from mujoco import batch as mj_batch
+from mujoco import rollout as mj_rollout
+
+__all__ = [
+    "MujocoTask",
+    "MujocoSimulator",
+    "QposQvelObservation",
+    "ReacherObservation",
+    "TipVelocityObservation",
+    "uniform_reset",
+    "gymnasium_asset",
+]
+
+Fields = Mapping[str, np.ndarray]
+
+
+def gymnasium_asset(filename: str) -> Path:
+    """Path of a MuJoCo model shipped with Gymnasium (``gymnasium/envs/mujoco/assets``)."""
+    import gymnasium.envs.mujoco
+
+    return Path(gymnasium.envs.mujoco.__file__).parent / "assets" / filename
+
+
+class QposQvelObservation:
+    """``qpos[skip:] ⊕ qvel``, then MjData fields read at the new state, each flattened per sample.
+
+    ``skip`` root coordinates (x, or x and y) are not observed; the state rebuilt from an observation sets
+    them to 0, which is exact for the translation-invariant locomotion models.
+    """
+
+    def __init__(self, skip: int, extra_fields: Sequence[str] = ()):
+        self.skip = skip
+        self.fields = tuple(extra_fields)
+        # cinert/cvel/qfrc_actuator/cfrc_ext need the full forward pass; plain qpos/qvel need nothing
+        self.stage = "forward" if self.fields else None
+        self.needs_before = False
+
+    def bind(self, model: mujoco.MjModel) -> QposQvelObservation:
+        self.nq, self.nv = model.nq, model.nv
+        return self
+
+    def observe(self, qpos: np.ndarray, qvel: np.ndarray, now: Fields, before: Fields | None) -> np.ndarray:
+        parts = [qpos[:, self.skip :], qvel] + [now[f].reshape(len(qpos), -1) for f in self.fields]
+        return np.concatenate(parts, axis=-1)
+
+    def state_from_obs(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = self.nq - self.skip
+        qpos = np.zeros((len(obs), self.nq))
+        qpos[:, self.skip :] = obs[:, :n]
+        return qpos, obs[:, n : n + self.nv]
+
+
+class TipVelocityObservation(QposQvelObservation):
+    """The fixed Swimmer's observation: ``qpos[2:] ⊕ qvel ⊕ vx_tip``.
+
+    ``vx_tip`` is the finite-difference x-velocity of a site over the transition, (x_after - x_before) / dt,
+    with both positions evaluated at the exact states (MBBL read them one physics substep stale).
+    """
+
+    def __init__(self, skip: int, site: str, dt: float):
+        super().__init__(skip)
+        self.site, self.dt = site, dt
+        self.fields = ("site_xpos",)
+        self.stage = "kinematics"
+        self.needs_before = True
+
+    def bind(self, model: mujoco.MjModel) -> TipVelocityObservation:
+        super().bind(model)
+        self.site_id = model.site(self.site).id
+        return self
+
+    def observe(self, qpos, qvel, now, before):
+        x_now = now["site_xpos"][:, self.site_id, 0]
+        # at reset there is no previous position: the tip velocity starts at 0
+        vx = np.zeros_like(x_now) if before is None else (x_now - before["site_xpos"][:, self.site_id, 0]) / self.dt
+        return np.concatenate([qpos[:, self.skip :], qvel, vx[:, None]], axis=-1)
+
+    def state_from_obs(self, obs):
+        return super().state_from_obs(obs[:, :-1])
+
+
+class ReacherObservation:
+    """Reacher's 11 dims: ``cos q0, cos q1, sin q0, sin q1, target xy, arm qvel, fingertip - target (xyz)``."""
+
+    fields = ("xpos",)
+    stage = "kinematics"
+    needs_before = False
+
+    def bind(self, model: mujoco.MjModel) -> ReacherObservation:
+        self.nq, self.nv = model.nq, model.nv
+        self.fingertip, self.target = model.body("fingertip").id, model.body("target").id
+        return self
+
+    def observe(self, qpos, qvel, now, before):
+        xpos = now["xpos"]
+        return np.concatenate(
+            [np.cos(qpos[:, :2]), np.sin(qpos[:, :2]), qpos[:, 2:4], qvel[:, :2], xpos[:, self.fingertip] - xpos[:, self.target]],
+            axis=-1,
+        )
+
+    def state_from_obs(self, obs):
+        qpos = np.stack([np.arctan2(obs[:, 2], obs[:, 0]), np.arctan2(obs[:, 3], obs[:, 1]), obs[:, 4], obs[:, 5]], -1)
+        qvel = np.zeros((len(obs), self.nv))
+        qvel[:, :2] = obs[:, 6:8]  # the target does not move
+        return qpos, qvel
+
+
+ResetFn = Callable[[mujoco.MjModel, np.random.Generator], tuple[np.ndarray, np.ndarray]]
+
+
+def uniform_reset(qpos_noise: float, qvel_noise: float, *, qvel_gaussian: bool = False, zero_root: int = 0) -> ResetFn:
+    """Gym's reset: ``qpos0 + U(±qpos_noise)``, ``U(±qvel_noise)`` (or ``qvel_noise * N(0, 1)``), root zeroed.
+
+    ``zero_root`` leading qpos entries (root x, or x and y) are set to exactly 0 afterwards, as MBBL's reset
+    did for the walker-type environments.
+    """
+
+    def reset(model: mujoco.MjModel, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        qpos = model.qpos0 + rng.uniform(-qpos_noise, qpos_noise, model.nq)
+        if qvel_gaussian:
+            qvel = qvel_noise * rng.standard_normal(model.nv)
+        else:
+            qvel = rng.uniform(-qvel_noise, qvel_noise, model.nv)
+        qpos[:zero_root] = 0.0
+        return qpos, qvel
+
+    return reset
+
+
+@dataclass(frozen=True)
+class MujocoTask:
+    """How one environment uses a MuJoCo model.
+
+    Attributes:
+        model_path: the MJCF file.
+        frame_skip: physics steps per transition (the action is held over them).
+        observation: a ``*Observation`` object (``fields``, ``stage``, ``observe``, ``state_from_obs``).
+        reset: samples ``(qpos, qvel)`` of an initial state.
+        edit: optional changes to the model, applied to its ``MjSpec`` before compiling.
+    """
+
+    model_path: Path
+    frame_skip: int
+    observation: Callable[[], object]
+    reset: ResetFn
+    edit: Callable[[mujoco.MjSpec], None] | None = None
+
+    def compile(self) -> mujoco.MjModel:
+        spec = mujoco.MjSpec.from_file(str(self.model_path))
+        if self.edit is not None:
+            self.edit(spec)
+        return spec.compile()
+
+
+_STAGES = {"kinematics": mujoco.mjtStage.mjSTAGE_POS, "forward": mujoco.mjtStage.mjSTAGE_ACC}
+
+
+class MujocoSimulator:
+    """A live MuJoCo episode plus the batched ground-truth model of the same physics.
+
+    Args:
+        task: the environment's :class:`MujocoTask`.
+        num_threads: threads for the batched ground-truth model (default: all cores).
+    """
+
+    def __init__(self, task: MujocoTask, num_threads: int | None = None):
+        self.task = task
+        self.model = task.compile()
+        self.data = mujoco.MjData(self.model)
+        self.frame_skip = task.frame_skip
+        self.observation = task.observation().bind(self.model)
+        self.num_threads = num_threads or os.cpu_count() or 1
+        self._fields_before = None
+        # batched machinery, built on the first predict()
+        self._rollout = None
+        self._thread_data = None
+        self._batch = None
+        self._full = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
+        self._nstate = mujoco.mj_stateSize(self.model, self._full)
+
+    # ---- live episode ----------------------------------------------------------------------------
+    def _read_fields(self) -> dict[str, np.ndarray]:
+        stage = self.observation.stage
+        if stage == "kinematics":
+            mujoco.mj_kinematics(self.model, self.data)
+        elif stage == "forward":
+            mujoco.mj_forward(self.model, self.data)
+        return {f: getattr(self.data, f)[None].copy() for f in self.observation.fields}
+
+    def _observe_live(self, before) -> np.ndarray:
+        now = self._read_fields()
+        obs = self.observation.observe(self.data.qpos[None], self.data.qvel[None], now, before)
+        self._fields_before = now
+        return obs[0]
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        model, data = self.model, self.data
+        mujoco.mj_resetData(model, data)
+        data.qpos[:], data.qvel[:] = self.task.reset(model, rng)
+        mujoco.mj_forward(model, data)
+        return self._observe_live(None)
+
+    def step(self, action: np.ndarray) -> np.ndarray:
+        # MuJoCo clamps ctrl to the ctrlrange of ctrllimited actuators (Humanoid's +-0.4)
+        self.data.ctrl[:] = action
+        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+        return self._observe_live(self._fields_before)
+
+    def set_state_from_observation(self, obs: np.ndarray) -> None:
+        """MBBL's ``set_state(obs)``: qpos/qvel rebuilt from the observation, then ``mj_forward``."""
+        qpos, qvel = self.observation.state_from_obs(np.asarray(obs, dtype=np.float64)[None])
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:], self.data.qvel[:] = qpos[0], qvel[0]
+        mujoco.mj_forward(self.model, self.data)
+        self._fields_before = self._read_fields()
+
+    # ---- batched ground-truth model ------------------------------------------------------------------
+    def _ensure_batch(self, n: int) -> None:
+        if self._rollout is None:
+            self._rollout = mj_rollout.Rollout(nthread=self.num_threads)
+            self._thread_data = [mujoco.MjData(self.model) for _ in range(self.num_threads)]
+        if self.observation.fields and (self._batch is None or self._batch.nsim < n):
+            self._batch = mj_batch.Batch(self.model, max(n, 1), nthread=self.num_threads)
+            # derived fields must be bound before a call to be copied out by it
+            self._bound = {f: self._batch.bind(f) for f in self.observation.fields}
+
+    def _fields_at(self, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray | None) -> dict[str, np.ndarray]:
+        """MjData fields of the observation at the given states, computed for all of them on the batch."""
+        b, n = self._batch, len(qpos)
+        ids = np.arange(n)
+        b.qpos[:n], b.qvel[:n] = qpos, qvel
+        b.ctrl[:n] = 0.0 if ctrl is None else ctrl
+        b.forward(ids, stage=_STAGES[self.observation.stage])
+        return {f: v[:n] for f, v in self._bound.items()}
+
+    def predict_numpy(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """Next observations ``(B, obs_dim)`` from observations ``(B, obs_dim)`` and actions ``(B, action_dim)``."""
+        n = len(obs)
+        self._ensure_batch(n)
+        model = self.model
+        qpos, qvel = self.observation.state_from_obs(obs.astype(np.float64, copy=False))
+        start = np.zeros((n, self._nstate))
+        start[:, 1 : 1 + model.nq] = qpos  # state layout: time, qpos, qvel, act, ...
+        start[:, 1 + model.nq : 1 + model.nq + model.nv] = qvel
+        control = np.repeat(np.asarray(action, dtype=np.float64)[:, None, :], self.frame_skip, axis=1)
+        states, _ = self._rollout.rollout(model, self._thread_data, start, control)
+        final = states[:, -1]
+        qpos_next = final[:, 1 : 1 + model.nq]
+        qvel_next = final[:, 1 + model.nq : 1 + model.nq + model.nv]
+        now = before = None
+        if self.observation.fields:
+            if self.observation.needs_before:
+                before = {k: v.copy() for k, v in self._fields_at(qpos, qvel, None).items()}
+            now = self._fields_at(qpos_next, qvel_next, control[:, -1])
+        return self.observation.observe(qpos_next, qvel_next, now, before)
+
+    def predict(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        obs = observation.detach().to("cpu", torch.float64).numpy()
+        act = action.detach().to("cpu", torch.float64).numpy()
+        nxt = self.predict_numpy(obs, act)
+        return torch.as_tensor(nxt, dtype=observation.dtype).to(observation.device)
+
+    def close(self) -> None:
+        if self._rollout is not None:
+            self._rollout.close()
+            self._rollout = None

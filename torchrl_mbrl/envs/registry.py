@@ -1,0 +1,31 @@
+"""Lookup of the suite's environments by the paper's names."""
+from __future__ import annotations
+
+from torchrl_mbrl.envs.definition import EnvDefinition
+from torchrl_mbrl.suite import DEFINITIONS
+
+__all__ = ["ENV_NAMES", "env_spec", "GYMNASIUM_IDS"]
+
+_BY_NAME: dict[str, EnvDefinition] = {d.name: d for d in DEFINITIONS}
+
+#: The 18 environments, named and ordered as in the paper.
+ENV_NAMES: tuple[str, ...] = tuple(_BY_NAME)
+
+# "Swimmer-v0" (gym's original swimmer) and "Swimmer" (the fixed one) must not collide with Gymnasium's
+# "-vN" version suffix, so neither gets the id "mbbl/Swimmer-v0".
+_GYM_NAME_OVERRIDES = {"Swimmer-v0": "SwimmerV0", "Swimmer": "FixedSwimmer"}
+
+#: Gymnasium id of every environment, e.g. ``"mbbl/HalfCheetah-v0"``.
+GYMNASIUM_IDS: dict[str, str] = {n: f"mbbl/{_GYM_NAME_OVERRIDES.get(n, n)}-v0" for n in ENV_NAMES}
+
+
+def env_spec(name: str) -> EnvDefinition:
+    """The definition of environment ``name``: dimensions, horizon, dt, ET flag, reward and termination.
+
+    Raises:
+        ValueError: if ``name`` is not one of :data:`ENV_NAMES`.
+    """
+    try:
+        return _BY_NAME[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown environment {name!r}; valid names: {', '.join(ENV_NAMES)}") from None
