@@ -63,10 +63,8 @@ PENDULUM = EnvDefinition(
     make_simulator=lambda **_: ClassicSimulator(PendulumDynamics()),
     base="gym 0.7.4 Pendulum-v0 dynamics (torque = 2a, clipped to +-2)",
     original_task="gym_pendulum",
-    deviations=(
-        CLASSIC_HORIZON_NOTE.format(n=201, h=200),
-        "As in the original, theta = 0 is upright and the reward -cos(theta) is largest hanging down at rest.",
-    ),
+    # faithful to the original: theta = 0 is upright, so -cos(theta) is largest hanging down at rest
+    deviations=(CLASSIC_HORIZON_NOTE.format(n=201, h=200),),
 )
 
 
@@ -235,7 +233,7 @@ MOUNTAIN_CAR = EnvDefinition(
     observation_dim=2,
     action_dim=1,
     horizon=200,
-    dt=1.0,
+    dt=1.0,  # the dynamics have no time unit: one step
     early_termination=False,
     reward=mountain_car_reward,
     termination=None,

@@ -3,6 +3,13 @@
 Observations are raw ``qpos`` (without the root x, or x and y) and ``qvel``, unclipped; rewards use the
 velocity stored in the start observation, as MBBL's wrappers did. The -ET variants share everything with
 their base task except the alive bonus and the termination rule.
+
+Faithful to the original (and unlike Gymnasium v5): the root x (and y) starts at exactly 0 (MBBL reset
+twice and rebuilt the state from the observation; sampling once and zeroing the root gives the same
+distribution); the ET alive bonus is read from the start observation, so the step into a terminal state
+still earns it; the non-ET variants pay a constant alive bonus even when fallen; Humanoid actions are
+clamped to the model's ctrlrange [-0.4, 0.4] by MuJoCo while the control cost sees the raw action; and
+left_hip_y's range is restored to gym 0.7.4's [-120, 20] degrees (Gymnasium: [-110, 20]).
 """
 from __future__ import annotations
 
@@ -18,15 +25,6 @@ from torchrl_mbrl.envs.mujoco_sim import (
     TipVelocityObservation,
     gymnasium_asset,
     uniform_reset,
-)
-
-ROOT_ZEROED = (
-    "The initial root x{y} is exactly 0 (the original reset twice and rebuilt the state from the observation; "
-    "we sample once and zero the root, which gives the same distribution)."
-)
-STALE_ET_BONUS = (
-    "The alive bonus is read from the start observation, so the step into a terminal state still earns it "
-    "(Gymnasium v5 pays 0 there)."
 )
 
 
@@ -70,7 +68,6 @@ HALF_CHEETAH = _definition(
     formula="vx - 0.1|a|^2  (vx = obs[8])",
     base="Gymnasium half_cheetah.xml",
     original="gym_cheetah",
-    notes=(ROOT_ZEROED.format(y=""),),
 )
 
 # ---- Swimmers ---------------------------------------------------------------------------------------------
@@ -90,7 +87,6 @@ SWIMMER_V0 = _definition(
     formula="vx - 1e-4|a|^2  (vx = obs[3], the middle link's velocity)",
     base="Gymnasium swimmer.xml",
     original="gym_swimmer",
-    notes=(ROOT_ZEROED.format(y=" and y"),),
 )
 
 FIXED_SWIMMER_TASK = MujocoTask(
@@ -140,7 +136,6 @@ ANT = _definition(
     formula="vx - 0.1|a|^2 - 3(z - 0.57)^2 + 1  (z = obs[0], vx = obs[13])",
     base="Gymnasium ant.xml, no contact forces in the observation",
     original="gym_ant",
-    notes=(ROOT_ZEROED.format(y=" and y"),),
 )
 ANT_ET = _definition(
     "Ant-ET",
@@ -154,7 +149,6 @@ ANT_ET = _definition(
     stop="z > 1.0 or z < 0.2",
     base="Gymnasium ant.xml, no contact forces in the observation",
     original="gym_fant",
-    notes=(ROOT_ZEROED.format(y=" and y"), STALE_ET_BONUS),
 )
 
 # ---- Walker2D ---------------------------------------------------------------------------------------------
@@ -185,7 +179,6 @@ WALKER = _definition(
     formula="vx - 0.1|a|^2 - 3(z - 1.3)^2 + 1  (z = obs[0], vx = obs[8])",
     base="Gymnasium walker2d.xml (foot frictions 0.9 / 1.9)",
     original="gym_walker2d",
-    notes=(ROOT_ZEROED.format(y=""),),
 )
 WALKER_ET = _definition(
     "Walker2D-ET",
@@ -199,7 +192,6 @@ WALKER_ET = _definition(
     stop="z >= 2.0 or z <= 0.8 or |angle| >= 1.0",
     base="Gymnasium walker2d.xml (foot frictions 0.9 / 1.9)",
     original="gym_fwalker2d",
-    notes=(ROOT_ZEROED.format(y=""), STALE_ET_BONUS),
 )
 
 # ---- Hopper -----------------------------------------------------------------------------------------------
@@ -229,7 +221,6 @@ HOPPER = _definition(
     formula="vx - 0.1|a|^2 - 3(z - 1.3)^2 + 1  (z = obs[0], vx = obs[5])",
     base="Gymnasium hopper.xml",
     original="gym_hopper",
-    notes=(ROOT_ZEROED.format(y=""),),
 )
 HOPPER_ET = _definition(
     "Hopper-ET",
@@ -243,7 +234,6 @@ HOPPER_ET = _definition(
     stop="z <= 0.7 or |angle| >= 0.2",
     base="Gymnasium hopper.xml",
     original="gym_fhopper",
-    notes=(ROOT_ZEROED.format(y=""), STALE_ET_BONUS),
 )
 
 
@@ -290,10 +280,6 @@ def _humanoid_fallen(o, xp):
 
 
 HUMANOID_FORMULA = "(0.25/0.015) vx - 0.1|a|^2 + 5 * 1[1 <= z <= 2]  (z = obs[0], vx = obs[22])"
-HUMANOID_NOTES = (
-    "Actions are clamped to the model's ctrlrange [-0.4, 0.4] by MuJoCo; the control cost sees the raw action.",
-    "left_hip_y's range is restored to gym 0.7.4's [-120, 20] degrees (Gymnasium: [-110, 20]).",
-)
 SLIM_HUMANOID = _definition(
     "SlimHumanoid",
     SLIM_HUMANOID_TASK,
@@ -304,7 +290,6 @@ SLIM_HUMANOID = _definition(
     formula=HUMANOID_FORMULA,
     base="Gymnasium humanoid.xml, qpos/qvel observation",
     original="gym_nostopslimhumanoid",
-    notes=HUMANOID_NOTES,
 )
 SLIM_HUMANOID_ET = _definition(
     "SlimHumanoid-ET",
@@ -318,7 +303,6 @@ SLIM_HUMANOID_ET = _definition(
     stop="z < 1.0 or z > 2.0",
     base="Gymnasium humanoid.xml, qpos/qvel observation",
     original="gym_slimhumanoid",
-    notes=HUMANOID_NOTES,
 )
 HUMANOID_ET = _definition(
     "Humanoid-ET",
@@ -332,8 +316,7 @@ HUMANOID_ET = _definition(
     stop="z < 1.0 or z > 2.0",
     base="Gymnasium humanoid.xml, gym-v1's 376-dim observation (qpos, qvel, cinert, cvel, qfrc_actuator, cfrc_ext)",
     original="gym_humanoid",
-    notes=HUMANOID_NOTES
-    + (
+    notes=(
         "cinert, cvel, qfrc_actuator and cfrc_ext are computed by mj_forward at the new state; gym 0.7.4 read "
         "them from MuJoCo 1.31's last substep, so their values are not comparable.",
     ),

@@ -61,42 +61,37 @@ class MBBLEnv(EnvBase):
         self._t = 0
 
     def _flags(self, terminated: bool, truncated: bool) -> dict[str, torch.Tensor]:
-        dev = self.device
-        return {
-            "done": torch.tensor([terminated or truncated], device=dev),
-            "terminated": torch.tensor([terminated], device=dev),
-            "truncated": torch.tensor([truncated], device=dev),
-        }
+        flags = torch.tensor([terminated or truncated, terminated, truncated], device=self.device)
+        return {"done": flags[0:1], "terminated": flags[1:2], "truncated": flags[2:3]}
+
+    def _output(self, entries: dict[str, torch.Tensor]) -> TensorDictBase:
+        # the entries are built here with the specs' shapes and device: skip TensorDict's validation
+        return TensorDict._new_unsafe(entries, batch_size=torch.Size([]), device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         obs = self.simulator.reset(self._rng)
         self._t = 0
-        return TensorDict(
-            {"observation": torch.as_tensor(obs, dtype=torch.float32, device=self.device), **self._flags(False, False)},
-            batch_size=[],
-            device=self.device,
-        )
+        observation = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        return self._output({"observation": observation, **self._flags(False, False)})
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         d = self.definition
         action = tensordict.get("action")
         if action.shape != (self._act_dim,):
             raise ValueError(f"{d.name}: expected an action of shape ({self._act_dim},), got {tuple(action.shape)}")
-        act = action.detach().to("cpu", torch.float64).numpy()
-        start = tensordict.get("observation").detach().to("cpu", torch.float64).numpy()
+        act = action.detach().cpu().numpy().astype(np.float64)
+        start = tensordict.get("observation").detach().cpu().numpy().astype(np.float64)
         reward = d.reward(start, act, np)
         obs = self.simulator.step(act).astype(np.float32)
         # judged on the float32 observation the agent (and the termination module) sees
         terminated = bool(d.termination(obs, np)) if d.termination is not None else False
         self._t += 1
-        return TensorDict(
+        return self._output(
             {
                 "observation": torch.as_tensor(obs, device=self.device),
                 "reward": torch.tensor([float(reward)], dtype=torch.float32, device=self.device),
                 **self._flags(terminated, self._t >= self.horizon),
-            },
-            batch_size=[],
-            device=self.device,
+            }
         )
 
     def _set_seed(self, seed: int | None) -> None:

@@ -246,7 +246,7 @@ class MujocoSimulator:
     def _fields_at(self, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray | None) -> dict[str, np.ndarray]:
         """MjData fields of the observation at the given states, computed for all of them on the batch."""
         b, n = self._batch, len(qpos)
-        ids = np.arange(n)
+        ids = None if n == b.nsim else np.arange(n)
         b.qpos[:n], b.qvel[:n] = qpos, qvel
         b.ctrl[:n] = 0.0 if ctrl is None else ctrl
         b.forward(ids, stage=_STAGES[self.observation.stage])
