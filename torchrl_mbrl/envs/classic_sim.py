@@ -40,9 +40,6 @@ class ClassicSimulator:
         self.state = self.dynamics.step(self.state, np.asarray(action, dtype=np.float64), np)
         return self.dynamics.observe(self.state, np)
 
-    def set_state_from_observation(self, obs: np.ndarray) -> None:
-        self.state = self.dynamics.state_from_obs(np.asarray(obs, dtype=np.float64), np)
-
     def predict(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         d = self.dynamics
         return d.observe(d.step(d.state_from_obs(observation, torch), action, torch), torch)

@@ -5,11 +5,13 @@ rebuilds every state from its observation as MBBL did (unobserved root coordinat
 restored), then rolls all of them forward at once on a thread pool with ``mujoco.rollout``, each action
 held for ``frame_skip`` physics steps. Observation terms that are not plain ``qpos``/``qvel`` (Reacher's
 fingertip offset, the fixed Swimmer's tip velocity, Humanoid's inertias and forces) are read from MuJoCo at
-the new state, on one ``mujoco.batch.Batch`` for the whole batch.
+the new state: those environments step on one ``mujoco.batch.Batch`` instead, which computes the fields in
+the same threaded call.
 """
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
@@ -168,7 +170,10 @@ class MujocoTask:
         spec = mujoco.MjSpec.from_file(str(self.model_path))
         if self.edit is not None:
             self.edit(spec)
-        return spec.compile()
+        with warnings.catch_warnings():
+            # Gymnasium's half_cheetah.xml uses the deprecated (still honoured) settotalmass attribute
+            warnings.filterwarnings("ignore", message=".*settotalmass.*")
+            return spec.compile()
 
 
 _STAGES = {"kinematics": mujoco.mjtStage.mjSTAGE_POS, "forward": mujoco.mjtStage.mjSTAGE_ACC}
@@ -194,8 +199,8 @@ class MujocoSimulator:
         self._rollout = None
         self._thread_data = None
         self._batch = None
-        self._full = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
-        self._nstate = mujoco.mj_stateSize(self.model, self._full)
+        self._buffers = None
+        self._nstate = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_FULLPHYSICS.value)
 
     # ---- live episode ----------------------------------------------------------------------------
     def _read_fields(self) -> dict[str, np.ndarray]:
@@ -225,53 +230,62 @@ class MujocoSimulator:
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
         return self._observe_live(self._fields_before)
 
-    def set_state_from_observation(self, obs: np.ndarray) -> None:
-        """MBBL's ``set_state(obs)``: qpos/qvel rebuilt from the observation, then ``mj_forward``."""
-        qpos, qvel = self.observation.state_from_obs(np.asarray(obs, dtype=np.float64)[None])
-        mujoco.mj_resetData(self.model, self.data)
-        self.data.qpos[:], self.data.qvel[:] = qpos[0], qvel[0]
-        mujoco.mj_forward(self.model, self.data)
-        self._fields_before = self._read_fields()
-
     # ---- batched ground-truth model ------------------------------------------------------------------
-    def _ensure_batch(self, n: int) -> None:
+    def predict_numpy(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """Next observations ``(B, obs_dim)`` from observations ``(B, obs_dim)`` and actions ``(B, action_dim)``."""
+        qpos, qvel = self.observation.state_from_obs(obs.astype(np.float64, copy=False))
+        action = np.asarray(action, dtype=np.float64)
+        if self.observation.fields:
+            return self._predict_on_batch(qpos, qvel, action)
+        return self._predict_by_rollout(qpos, qvel, action)
+
+    def _predict_by_rollout(self, qpos: np.ndarray, qvel: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """Plain qpos/qvel observations: one ``mujoco.rollout`` call over the batch."""
         if self._rollout is None:
             self._rollout = mj_rollout.Rollout(nthread=self.num_threads)
             self._thread_data = [mujoco.MjData(self.model) for _ in range(self.num_threads)]
-        if self.observation.fields and (self._batch is None or self._batch.nsim < n):
-            self._batch = mj_batch.Batch(self.model, max(n, 1), nthread=self.num_threads)
-            # derived fields must be bound before a call to be copied out by it
-            self._bound = {f: self._batch.bind(f) for f in self.observation.fields}
-
-    def _fields_at(self, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray | None) -> dict[str, np.ndarray]:
-        """MjData fields of the observation at the given states, computed for all of them on the batch."""
-        b, n = self._batch, len(qpos)
-        ids = None if n == b.nsim else np.arange(n)
-        b.qpos[:n], b.qvel[:n] = qpos, qvel
-        b.ctrl[:n] = 0.0 if ctrl is None else ctrl
-        b.forward(ids, stage=_STAGES[self.observation.stage])
-        return {f: v[:n] for f, v in self._bound.items()}
-
-    def predict_numpy(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
-        """Next observations ``(B, obs_dim)`` from observations ``(B, obs_dim)`` and actions ``(B, action_dim)``."""
-        n = len(obs)
-        self._ensure_batch(n)
-        model = self.model
-        qpos, qvel = self.observation.state_from_obs(obs.astype(np.float64, copy=False))
-        start = np.zeros((n, self._nstate))
-        start[:, 1 : 1 + model.nq] = qpos  # state layout: time, qpos, qvel, act, ...
-        start[:, 1 + model.nq : 1 + model.nq + model.nv] = qvel
-        control = np.repeat(np.asarray(action, dtype=np.float64)[:, None, :], self.frame_skip, axis=1)
-        states, _ = self._rollout.rollout(model, self._thread_data, start, control)
+        nq, nv, n = self.model.nq, self.model.nv, len(qpos)
+        if self._buffers is None or len(self._buffers[1]) != n:
+            # preallocated, so that the rollout call can skip its argument checks and allocations
+            self._buffers = (
+                [self.model] * n,
+                np.zeros((n, self._nstate)),
+                np.zeros((n, self.frame_skip, self.model.nu)),
+                np.zeros((n, self.frame_skip, self._nstate)),
+                np.zeros((n, self.frame_skip, self.model.nsensordata)),
+            )
+        models, start, control, states, sensordata = self._buffers
+        start[:, 1 : 1 + nq] = qpos  # full-physics state layout: time, qpos, qvel, act, ...
+        start[:, 1 + nq : 1 + nq + nv] = qvel
+        control[:] = action[:, None, :]
+        self._rollout.rollout(
+            models, self._thread_data, start, control, nstep=self.frame_skip, state=states, sensordata=sensordata,
+            skip_checks=True,
+        )
         final = states[:, -1]
-        qpos_next = final[:, 1 : 1 + model.nq]
-        qvel_next = final[:, 1 + model.nq : 1 + model.nq + model.nv]
-        now = before = None
-        if self.observation.fields:
-            if self.observation.needs_before:
-                before = {k: v.copy() for k, v in self._fields_at(qpos, qvel, None).items()}
-            now = self._fields_at(qpos_next, qvel_next, control[:, -1])
-        return self.observation.observe(qpos_next, qvel_next, now, before)
+        return self.observation.observe(final[:, 1 : 1 + nq].copy(), final[:, 1 + nq : 1 + nq + nv].copy(), None, None)
+
+    def _predict_on_batch(self, qpos: np.ndarray, qvel: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """Observations with derived MjData fields: step and compute them in one ``mujoco.batch`` call."""
+        n = len(qpos)
+        if self._batch is None or self._batch.nsim < n:
+            self._batch = mj_batch.Batch(self.model, n, nthread=self.num_threads)
+            # fields must be bound before a call to be copied out by it
+            names = ("qpos", "qvel", "ctrl", "qacc_warmstart") + self.observation.fields
+            self._bound = {f: self._batch.bind(f) for f in names}
+        b, bound = self._batch, self._bound
+        ids = None if n == b.nsim else np.arange(n)
+        stage = _STAGES[self.observation.stage]
+        bound["qpos"][:n], bound["qvel"][:n], bound["ctrl"][:n] = qpos, qvel, action
+        bound["qacc_warmstart"][:n] = 0.0  # not recoverable from an observation (MBBL did not restore it)
+        before = None
+        if self.observation.needs_before:
+            b.forward(ids, stage=stage)
+            before = {f: bound[f][:n].copy() for f in self.observation.fields}
+        # frame_skip physics steps, then the observation's stages at the new state
+        b.step(ids, nstep=self.frame_skip, stage=stage)
+        now = {f: bound[f][:n] for f in self.observation.fields}
+        return self.observation.observe(bound["qpos"][:n], bound["qvel"][:n], now, before)
 
     def predict(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         obs = observation.detach().to("cpu", torch.float64).numpy()
