@@ -9,6 +9,7 @@ from torchrl.envs import Compose, EnvBase, TransformedEnv
 from torchrl_mbrl.envs.definition import EnvDefinition
 from torchrl_mbrl.envs.functional import RewardFunction, TerminationFunction, reward_module, termination_module
 from torchrl_mbrl.envs.ground_truth import GroundTruthDynamics, ground_truth_model
+from torchrl_mbrl.envs.imagined import TERMINATION_HANDLING, ImaginedEnv, TerminationHandling
 from torchrl_mbrl.envs.gymnasium_env import MBBLGymnasiumEnv, register_gymnasium_envs
 from torchrl_mbrl.envs.mbbl_env import MBBLEnv
 from torchrl_mbrl.envs.registry import ENV_NAMES, GYMNASIUM_IDS, env_spec
@@ -20,11 +21,14 @@ __all__ = [
     "ActionNoise",
     "EnvDefinition",
     "GroundTruthDynamics",
+    "ImaginedEnv",
     "MBBLEnv",
     "MBBLGymnasiumEnv",
     "ObservationNoise",
     "RewardFunction",
+    "TERMINATION_HANDLING",
     "TerminationFunction",
+    "TerminationHandling",
     "env_spec",
     "ground_truth_model",
     "make_env",

@@ -1,0 +1,148 @@
+"""ImaginedEnv: specs, rollouts on learned and true dynamics, termination schemes, the fast path, gradients."""
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_mbrl.envs import ENV_NAMES, GroundTruthDynamics, ImaginedEnv, env_spec, make_env
+from torchrl_mbrl.modules import EnsembleWorldModel
+
+
+def _model(name: str, **kw) -> EnsembleWorldModel:
+    d = env_spec(name)
+    torch.manual_seed(0)
+    return EnsembleWorldModel(d.observation_dim, d.action_dim, num_members=kw.pop("num_members", 4), hidden_sizes=(32, 32), **kw)
+
+
+def _start(obs: torch.Tensor) -> TensorDict:
+    return TensorDict(observation=obs, batch_size=obs.shape[:-1])
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_check_env_specs_learned(name):
+    check_env_specs(ImaginedEnv(_model(name, propagation="fixed_model"), name, termination="mask"))
+
+
+@pytest.mark.parametrize("name", ["Pendulum", "HalfCheetah", "Hopper-ET"])
+def test_check_env_specs_ground_truth(name):
+    check_env_specs(ImaginedEnv(GroundTruthDynamics(name), name))
+
+
+@pytest.mark.parametrize("propagation", ["expectation", "fixed_model", "random_model", "distribution"])
+@pytest.mark.parametrize("batch", [(6,), (3, 4)])
+def test_rollout_shapes_for_any_batch(propagation, batch):
+    env = ImaginedEnv(_model("HalfCheetah", propagation=propagation, probabilistic=True), "HalfCheetah")
+    td = env.rollout(7, auto_reset=False, tensordict=env.reset(_start(torch.randn(*batch, 17))))
+    assert td.batch_size == (*batch, 7)
+    assert td["next", "observation"].shape == (*batch, 7, 17)
+    assert td["next", "reward"].shape == (*batch, 7, 1)
+
+
+def test_fixed_model_members_are_kept_for_the_rollout():
+    env = ImaginedEnv(_model("HalfCheetah", propagation="fixed_model"), "HalfCheetah")
+    td = env.rollout(5, auto_reset=False, tensordict=env.reset(_start(torch.randn(2, 8, 17))))
+    members = td["member_index"]
+    assert (members == members[..., :1]).all()
+    assert sorted(members[0, :, 0].tolist()) == [0, 0, 1, 1, 2, 2, 3, 3]  # particles spread over members
+
+
+def test_fast_path_equals_the_env_rollout():
+    for propagation in ("expectation", "fixed_model"):
+        env = ImaginedEnv(_model("Hopper-ET", propagation=propagation), "Hopper-ET", termination="mask")
+        obs = torch.randn(4, 6, 11)
+        actions = torch.rand(4, 6, 9, 3) * 2 - 1
+        returns, traj = env.imagine(obs, actions, return_trajectory=True)
+        td = env.rollout(9, actions=[actions[..., t, :] for t in range(9)], auto_reset=False, tensordict=env.reset(_start(obs)))
+        torch.testing.assert_close(returns, td["next", "reward"].sum((-2, -1)))
+        torch.testing.assert_close(traj["next", "observation"], td["next", "observation"])
+        torch.testing.assert_close(traj["next", "terminated"], td["next", "terminated"])
+
+
+def test_discounted_returns():
+    env = ImaginedEnv(GroundTruthDynamics("Pendulum"), "Pendulum")
+    obs, actions = torch.randn(3, 3), torch.rand(3, 5, 1)
+    returns, traj = env.imagine(obs, actions, gamma=0.9, return_trajectory=True)
+    weights = 0.9 ** torch.arange(5.0)
+    torch.testing.assert_close(returns, (traj["next", "reward"].squeeze(-1) * weights).sum(-1))
+
+
+def test_ground_truth_imagination_reproduces_the_real_env():
+    env = make_env("Hopper", seed=0)
+    real = env.rollout(20)
+    imagined = ImaginedEnv(GroundTruthDynamics("Hopper"), "Hopper")
+    returns, traj = imagined.imagine(real[0]["observation"], real["action"], return_trajectory=True)
+    torch.testing.assert_close(traj["next", "observation"], real["next", "observation"], atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(returns, real["next", "reward"].sum(), atol=1e-3, rtol=1e-4)
+
+
+def _falling_hopper():
+    """Hopper-ET observations whose height drops 0.1 per step from 1.0: terminal from step 3 (z <= 0.7)."""
+
+    class Falling(torch.nn.Module):
+        def predict(self, observation, action):
+            return observation - torch.nn.functional.one_hot(torch.tensor(0), 11).to(observation) * 0.1
+
+    obs = torch.zeros(2, 11)
+    obs[:, 0] = 1.0
+    return Falling(), obs
+
+
+@pytest.mark.parametrize("termination", ["ignore", "mask", "penalty"])
+def test_termination_schemes(termination):
+    model, obs = _falling_hopper()
+    env = ImaginedEnv(model, "Hopper-ET", termination=termination, termination_penalty=10.0)
+    actions = torch.zeros(2, 6, 3)
+    _, traj = env.imagine(obs, actions, return_trajectory=True)
+    free = ImaginedEnv(model, "Hopper-ET")  # "ignore": the plain suite reward at every step
+    _, ref = free.imagine(obs, actions, return_trajectory=True)
+    reward, ref_reward = traj["next", "reward"][0, :, 0], ref["next", "reward"][0, :, 0]
+    terminated = traj["next", "terminated"][0, :, 0]
+    # heights after each step: 0.9 0.8 0.7 0.6 0.5 0.4 -> the step into z = 0.7 (index 2) is the first terminal one
+    if termination == "ignore":
+        assert not terminated.any()
+        torch.testing.assert_close(reward, ref_reward)
+    elif termination == "mask":
+        assert terminated.tolist() == [False, False, True, True, True, True]
+        torch.testing.assert_close(reward[:3], ref_reward[:3])  # the step into the terminal state counts
+        assert (reward[3:] == 0).all()
+    else:
+        assert not terminated.any()
+        torch.testing.assert_close(reward, ref_reward - 10.0 * torch.tensor([0, 0, 1, 1, 1, 1.0]))
+    td = env.rollout(6, actions=[actions[:, t] for t in range(6)], auto_reset=False, tensordict=env.reset(_start(obs)))
+    torch.testing.assert_close(td["next", "reward"], traj["next", "reward"])  # all rows ran the 6 steps
+
+
+def test_gradients_flow_to_model_and_policy():
+    model = _model("HalfCheetah", probabilistic=True, propagation="fixed_model")
+    env = ImaginedEnv(model, "HalfCheetah")
+    policy_net = torch.nn.Sequential(torch.nn.Linear(17, 6), torch.nn.Tanh())
+    policy = TensorDictModule(policy_net, in_keys=["observation"], out_keys=["action"])
+    td = env.rollout(5, policy, auto_reset=False, tensordict=env.reset(_start(torch.randn(8, 17))))
+    td["next", "reward"].sum().backward()
+    assert policy_net[0].weight.grad is not None and policy_net[0].weight.grad.abs().sum() > 0
+    assert model.net.layers[0].weight.grad.abs().sum() > 0
+    # and through the fast path, to an action sequence being optimised
+    actions = torch.zeros(8, 5, 6, requires_grad=True)
+    env.imagine(torch.randn(8, 17), actions).sum().backward()
+    assert actions.grad.abs().sum() > 0
+
+
+def test_argument_less_resets_draw_from_the_start_pool():
+    pool = torch.randn(10, 17)
+    env = ImaginedEnv(_model("HalfCheetah"), "HalfCheetah", start_observations=pool, seed=0)
+    obs = env.reset(TensorDict(batch_size=[32]))["observation"]
+    assert obs.shape == (32, 17)
+    assert all(any(torch.equal(o, p) for p in pool) for o in obs)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="unknown termination 'stop'"):
+        ImaginedEnv(_model("Hopper-ET"), "Hopper-ET", termination="stop")
+    with pytest.raises(ValueError, match="unknown env"):
+        ImaginedEnv(_model("Hopper-ET"), "Hopper-XT")
+    env = ImaginedEnv(_model("Hopper-ET"), "Hopper-ET")
+    with pytest.raises(ValueError, match="expected actions of shape"):
+        env.imagine(torch.zeros(4, 11), torch.zeros(4, 5, 2))

@@ -1,0 +1,143 @@
+"""DynamicsTrainer: learning a known system, NLL descent, early stopping, elites, buffers, logging."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from torchrl_mbrl.envs import GroundTruthDynamics
+from torchrl_mbrl.modules import EnsembleWorldModel
+from torchrl_mbrl.trainers import DynamicsTrainer
+
+
+def pendulum_transitions(n: int, seed: int = 0) -> TensorDict:
+    """Random states and actions of the suite's Pendulum, stepped by its true dynamics."""
+    g = torch.Generator().manual_seed(seed)
+    theta = (torch.rand(n, generator=g) * 2 - 1) * math.pi
+    thetadot = (torch.rand(n, generator=g) * 2 - 1) * 8
+    obs = torch.stack([theta.cos(), theta.sin(), thetadot], -1)
+    act = torch.rand(n, 1, generator=g) * 2 - 1
+    td = TensorDict(observation=obs, action=act, batch_size=[n])
+    td["next", "observation"] = GroundTruthDynamics("Pendulum").predict(obs, act)
+    return td
+
+
+class RecordingLogger:
+    def __init__(self):
+        self.calls = []
+
+    def log_scalar(self, name, value, step=None):
+        self.calls.append((name, value, step))
+
+
+def test_ensemble_learns_the_true_pendulum_dynamics():
+    torch.manual_seed(0)
+    data = pendulum_transitions(6000)
+    model = EnsembleWorldModel(3, 1, num_members=3, hidden_sizes=(128, 128), activation="swish")
+    trainer = DynamicsTrainer(model, epochs=60, batch_size=128, patience=8, lr=3e-3, seed=0)
+    result = trainer.fit(data)
+    test = pendulum_transitions(2000, seed=1)
+    with torch.no_grad():
+        pred = model.predict(test["observation"], test["action"])
+    target = model.normalized_target(test["observation"], test["next", "observation"])
+    mse = model.target_normalizer(pred - test["observation"]).sub(target).pow(2).mean()
+    assert mse < 1e-2, f"whitened test MSE {mse:.4f}"  # > 99% of the delta variance explained
+    assert min(result.best_val_mse) < 1e-2
+
+
+def test_probabilistic_ensemble_nll_decreases():
+    data = pendulum_transitions(2000)
+    model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(64, 64), probabilistic=True)
+    trainer = DynamicsTrainer(model, epochs=15, holdout_ratio=0.0, seed=0)
+    result = trainer.fit(data)
+    assert result.epochs == 15
+    assert result.train_loss[-1] < result.train_loss[0] - 1.0  # NLL in nats per dimension
+
+
+def test_early_stopping_restores_the_best_weights_and_picks_elites():
+    data = pendulum_transitions(600)
+    model = EnsembleWorldModel(3, 1, num_members=4, hidden_sizes=(32,))
+    trainer = DynamicsTrainer(model, epochs=200, patience=3, num_elites=2, lr=3e-2, seed=0)
+    result = trainer.fit(data)
+    assert result.epochs < 200  # stopped early
+    val_rows = data[torch.randperm(600, generator=torch.Generator().manual_seed(0))[:120]]
+    assert len(result.elites) == 2 and model.elites.tolist() == result.elites
+    assert result.elites == sorted(torch.tensor(result.best_val_mse).argsort()[:2].tolist())
+    # restored weights reproduce each member's best validation error
+    torch.testing.assert_close(trainer._val_mse(val_rows), torch.tensor(result.best_val_mse), rtol=1e-4, atol=1e-6)
+    assert all(best <= min(epoch[m] for epoch in result.val_mse) + 1e-7 for m, best in enumerate(result.best_val_mse))
+
+
+def test_members_get_their_own_bootstrap_resamples():
+    model = EnsembleWorldModel(3, 1, num_members=5, hidden_sizes=(8,))
+    rows = DynamicsTrainer(model, seed=0).member_rows(1000)
+    assert rows.shape == (5, 1000) and rows.min() >= 0 and rows.max() < 1000
+    assert all(rows[i].unique().numel() < 700 for i in range(5))  # with replacement: ~63% distinct
+    assert not torch.equal(rows[0], rows[1])
+    rows = DynamicsTrainer(model, bootstrap=False).member_rows(10)
+    assert all(torch.equal(r, torch.arange(10)) for r in rows)
+
+
+def test_fit_from_a_replay_buffer_logs_every_epoch():
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(1000))
+    buffer.extend(pendulum_transitions(500))
+    logger = RecordingLogger()
+    model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(16,))
+    trainer = DynamicsTrainer(model, epochs=4, patience=10, logger=logger, seed=0)
+    trainer.fit(buffer)
+    trainer.fit(buffer, epochs=2)
+    names = [c[0] for c in logger.calls]
+    assert names.count("model/train_loss") == 6 and names.count("model/val_mse") == 6
+    assert [c[2] for c in logger.calls if c[0] == "model/train_loss"] == [1, 2, 3, 4, 5, 6]
+
+
+def test_normalisers_are_refit_on_the_training_rows():
+    data = pendulum_transitions(500)
+    model = EnsembleWorldModel(3, 1, num_members=1, hidden_sizes=(8,))
+    DynamicsTrainer(model, epochs=1, holdout_ratio=0.0).fit(data)
+    inputs = torch.cat([data["observation"], data["action"]], -1)
+    torch.testing.assert_close(model.input_normalizer.mean, inputs.mean(0))
+
+
+def test_fit_is_reproducible_with_a_seed():
+    data = pendulum_transitions(300)
+    outs = []
+    for _ in range(2):
+        torch.manual_seed(0)
+        model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(8,))
+        DynamicsTrainer(model, epochs=3, seed=7).fit(data)
+        outs.append(model.predict(data["observation"][:5], data["action"][:5]))
+    torch.testing.assert_close(outs[0], outs[1])
+
+
+def test_bad_settings_are_rejected():
+    model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(8,))
+    with pytest.raises(ValueError, match="holdout_ratio"):
+        DynamicsTrainer(model, holdout_ratio=1.5)
+    with pytest.raises(ValueError, match="num_elites"):
+        DynamicsTrainer(model, num_elites=3)
+    with pytest.raises(ValueError, match="at least 2"):
+        DynamicsTrainer(model).fit(pendulum_transitions(1))
+
+
+def test_multi_step_training_on_contiguous_windows():
+    from torchrl_mbrl.envs import make_env
+    from torchrl_mbrl.objectives import MultiStepDynamicsLoss
+
+    env = make_env("Pendulum", seed=0, horizon=50)
+    episodes = torch.cat([env.rollout(50, break_when_any_done=False) for _ in range(8)])  # 400 in order
+    model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(32, 32))
+    loss = MultiStepDynamicsLoss(model)
+    trainer = DynamicsTrainer(model, loss=loss, slice_len=4, epochs=30, batch_size=64, seed=0)
+    windows = episodes[torch.arange(8)[:, None] * 50 + torch.arange(4)]  # the first window of each episode
+    model.fit_normalizers(episodes["observation"], episodes["action"], episodes["next", "observation"])
+    before = loss(windows)["loss_dynamics"].item()
+    result = trainer.fit(episodes)
+    after = loss(windows)["loss_dynamics"].item()
+    assert after < 0.5 * before, (before, after)
+    assert len(result.best_val_mse) == 2
+    with pytest.raises(KeyError, match="episode ends"):
+        trainer.fit(episodes.exclude(("next", "done")))

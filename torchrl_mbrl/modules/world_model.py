@@ -1,0 +1,273 @@
+"""Ensemble dynamics models with named particle-propagation modes (PETS), as TensorDictModules."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal, get_args
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+
+from torchrl_mbrl.modules.ensemble import EnsembleMLP
+from torchrl_mbrl.modules.normalizer import Normalizer
+
+__all__ = ["PROPAGATIONS", "EnsembleWorldModel", "Propagation"]
+
+Propagation = Literal["expectation", "fixed_model", "random_model", "distribution"]
+PROPAGATIONS: tuple[str, ...] = get_args(Propagation)
+
+
+class EnsembleWorldModel(TensorDictModuleBase):
+    """A K-member dynamics ensemble predicting ``o_{t+1} = o_t + delta(o_t, a_t)``.
+
+    Members are vectorised over a leading dimension (:class:`EnsembleMLP`); inputs ``[o_t, a_t]`` are
+    whitened with statistics fitted from data and the targets ``delta = o_{t+1} - o_t`` are predicted in
+    whitened units (:meth:`fit_normalizers`). Only the elite members (all, until a trainer selects them)
+    take part in predictions.
+
+    Propagation of a batch of particles (PETS, Chua et al. 2018, https://arxiv.org/abs/1805.12114):
+
+    ===================  ==================================================================  ===========
+    ``propagation``      what each row gets                                                  PETS term
+    ===================  ==================================================================  ===========
+    ``"expectation"``    the mean of all elite members' predictions                          E (with D/DE/P/PE: the ensemble mean)
+    ``"fixed_model"``    one member per row, kept for the whole rollout (``members`` input)  TS-inf
+    ``"random_model"``   one member per row, redrawn uniformly at every step                 TS-1
+    ``"distribution"``   a sample of the Gaussian moment-matched over the elite members      DS
+    ===================  ==================================================================  ===========
+
+    The PETS model classes are ``num_members`` x ``probabilistic``: D (1, False), DE (K, False), P (1, True),
+    PE (K, True). ``sample_aleatoric`` draws each member's prediction from its Gaussian (P/PE); off, the
+    member means are used. Prediction runs under bfloat16 autocast when ``autocast=True`` (results in the
+    input's dtype); training always runs in the parameters' dtype.
+
+    Args:
+        observation_dim / action_dim: sizes of ``o_t`` and ``a_t``.
+        num_members: K.
+        hidden_sizes / activation / probabilistic / weight_decay / min_logvar / max_logvar: see
+            :class:`EnsembleMLP`.
+        propagation: one of :data:`PROPAGATIONS`.
+        sample_aleatoric: sample member Gaussians when predicting (probabilistic members only).
+        autocast: bfloat16 autocast for predictions.
+        observation_key / action_key: the entries read.
+        next_observation_key: the entry written.
+        member_key: the entry holding each row's member for ``"fixed_model"`` (read if present).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> model = EnsembleWorldModel(17, 6, num_members=5, probabilistic=True, propagation="fixed_model")
+        >>> td = TensorDict(observation=torch.randn(100, 20, 17), action=torch.rand(100, 20, 6), batch_size=[100, 20])
+        >>> td["member_index"] = model.assign_members(td.batch_size)
+        >>> model(td)["next", "observation"].shape
+        torch.Size([100, 20, 17])
+    """
+
+    def __init__(
+        self,
+        observation_dim: int,
+        action_dim: int,
+        *,
+        num_members: int = 5,
+        hidden_sizes: Sequence[int] = (200, 200, 200, 200),
+        activation: str = "swish",
+        probabilistic: bool = False,
+        weight_decay: float | Sequence[float] = 0.0,
+        min_logvar: float = -10.0,
+        max_logvar: float = 0.5,
+        propagation: Propagation = "expectation",
+        sample_aleatoric: bool = False,
+        autocast: bool = False,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        next_observation_key: NestedKey = ("next", "observation"),
+        member_key: NestedKey = "member_index",
+    ):
+        super().__init__()
+        self.observation_dim, self.action_dim = observation_dim, action_dim
+        self.net = EnsembleMLP(
+            num_members,
+            observation_dim + action_dim,
+            observation_dim,
+            hidden_sizes=hidden_sizes,
+            activation=activation,
+            probabilistic=probabilistic,
+            weight_decay=weight_decay,
+            min_logvar=min_logvar,
+            max_logvar=max_logvar,
+        )
+        self.input_normalizer = Normalizer(observation_dim + action_dim)
+        self.target_normalizer = Normalizer(observation_dim)
+        self.register_buffer("elites", torch.arange(num_members))
+        self.propagation = propagation
+        self.sample_aleatoric = sample_aleatoric
+        self.autocast = autocast
+        self.member_key = member_key
+        self.in_keys = [observation_key, action_key]
+        self.out_keys = [next_observation_key]
+
+    # ---- configuration ------------------------------------------------------------------------------------
+    @property
+    def num_members(self) -> int:
+        return self.net.num_members
+
+    @property
+    def probabilistic(self) -> bool:
+        return self.net.probabilistic
+
+    @property
+    def propagation(self) -> str:
+        return self._propagation
+
+    @propagation.setter
+    def propagation(self, mode: str) -> None:
+        if mode not in PROPAGATIONS:
+            raise ValueError(f"unknown propagation {mode!r}; valid: {', '.join(PROPAGATIONS)}")
+        self._propagation = mode
+
+    def set_elites(self, members: Sequence[int] | torch.Tensor) -> None:
+        """Restrict predictions to ``members`` (indices into the ensemble)."""
+        members = torch.as_tensor(members, dtype=torch.long).flatten()
+        if members.numel() == 0 or members.min() < 0 or members.max() >= self.num_members or members.unique().numel() != members.numel():
+            raise ValueError(f"elites must be distinct indices in [0, {self.num_members}), got {members.tolist()}")
+        self.elites = members.sort().values.to(self.elites.device)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        elites = state_dict.get(prefix + "elites")
+        if elites is not None:  # the number of elites is part of the saved state
+            self.elites = torch.empty_like(elites, device=self.elites.device)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    # ---- data preparation (shared with the losses) --------------------------------------------------------
+    @torch.no_grad()
+    def fit_normalizers(self, observation: torch.Tensor, action: torch.Tensor, next_observation: torch.Tensor) -> None:
+        """Fit input and target whitening on a dataset of transitions."""
+        self.input_normalizer.fit(torch.cat([observation, action], -1))
+        self.target_normalizer.fit(next_observation - observation)
+
+    def normalized_input(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        self._check(observation, action)
+        return self.input_normalizer(torch.cat([observation, action.to(observation.dtype)], -1))
+
+    def normalized_target(self, observation: torch.Tensor, next_observation: torch.Tensor) -> torch.Tensor:
+        return self.target_normalizer(next_observation - observation)
+
+    def member_outputs(
+        self, observation: torch.Tensor, action: torch.Tensor, members: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Whitened delta mean and log-variance of each member: ``(K or 1, N, d) -> (K, N, obs_dim)``.
+
+        Inputs with a leading member dimension of size K give each member its own rows (bootstrap
+        training); inputs of shape ``(N, d)`` are shared by all members.
+        """
+        x = self.normalized_input(observation, action)
+        if x.ndim == 2:
+            x = x.unsqueeze(0)
+        return self.net(x, members)
+
+    # ---- prediction ---------------------------------------------------------------------------------------
+    def assign_members(self, batch_shape: Sequence[int], *, device: torch.device | str | None = None) -> torch.Tensor:
+        """Fixed member per row for ``"fixed_model"`` (TS-inf): elites assigned round-robin over the
+        flattened batch, so with particles as the last batch dimension and a particle count divisible by the
+        number of elites, every candidate's particles are spread evenly over the members."""
+        n = int(torch.Size(batch_shape).numel())
+        idx = torch.arange(n, device=device if device is not None else self.elites.device) % self.elites.numel()
+        return self.elites.to(idx.device)[idx].reshape(tuple(batch_shape))
+
+    def predict(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        *,
+        members: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """``(..., obs_dim), (..., action_dim) -> (..., obs_dim)`` next observations.
+
+        ``members`` (long, the observation's batch shape) is used by ``"fixed_model"`` (default:
+        :meth:`assign_members`); ``"random_model"`` draws fresh members each call.
+        """
+        self._check(observation, action)
+        lead = observation.shape[:-1]
+        obs = observation.reshape(-1, self.observation_dim)
+        x = self.normalized_input(obs, action.reshape(-1, self.action_dim))
+        mode = self.propagation
+        with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=self.autocast):
+            if mode in ("expectation", "distribution"):
+                mean, logvar = self.net(x.unsqueeze(0), self._elite_subset(), with_logvar=self._needs_logvar())
+                delta = self._combine(mean.float(), None if logvar is None else logvar.float(), generator)
+            else:
+                if mode == "random_model":
+                    pick = torch.randint(self.elites.numel(), (obs.shape[0],), device=x.device, generator=generator)
+                    members = self.elites[pick]
+                elif members is None:
+                    members = self.assign_members((obs.shape[0],), device=x.device)
+                delta = self._grouped(x, members.reshape(-1), generator)
+        next_obs = obs + self.target_normalizer.inverse(delta.to(obs.dtype))
+        return next_obs.reshape(*lead, self.observation_dim)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs_key, act_key = self.in_keys
+        members = tensordict.get(self.member_key, None) if self.propagation == "fixed_model" else None
+        tensordict.set(self.out_keys[0], self.predict(tensordict.get(obs_key), tensordict.get(act_key), members=members))
+        return tensordict
+
+    # ---- internals ----------------------------------------------------------------------------------------
+    def _check(self, observation: torch.Tensor, action: torch.Tensor) -> None:
+        if observation.shape[-1:] != (self.observation_dim,) or action.shape[-1:] != (self.action_dim,):
+            raise ValueError(
+                f"expected observation (..., {self.observation_dim}) and action (..., {self.action_dim}), "
+                f"got {tuple(observation.shape)} and {tuple(action.shape)}"
+            )
+        if observation.shape[:-1] != action.shape[:-1]:
+            raise ValueError(
+                f"observation batch {tuple(observation.shape[:-1])} and action batch {tuple(action.shape[:-1])} differ"
+            )
+
+    def _needs_logvar(self) -> bool:
+        return self.probabilistic and self.sample_aleatoric
+
+    def _elite_subset(self) -> torch.Tensor | None:
+        return None if self.elites.numel() == self.num_members else self.elites
+
+    def _sample(self, mean: torch.Tensor, logvar: torch.Tensor | None, generator) -> torch.Tensor:
+        if logvar is None or not self.sample_aleatoric:
+            return mean
+        noise = torch.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
+        return mean + noise * (0.5 * logvar).exp()
+
+    def _combine(self, mean: torch.Tensor, logvar: torch.Tensor | None, generator) -> torch.Tensor:
+        """Reduce the member dimension of ``(E, N, d)`` outputs for expectation / distribution."""
+        if self.propagation == "expectation":
+            return self._sample(mean, logvar, generator).mean(0)
+        mu = mean.mean(0)
+        var = (mean - mu).pow(2).mean(0)  # epistemic spread
+        if logvar is not None and self.sample_aleatoric:
+            var = var + logvar.exp().mean(0)
+        noise = torch.randn(mu.shape, device=mu.device, dtype=mu.dtype, generator=generator)
+        return mu + noise * var.sqrt()
+
+    def _grouped(self, x: torch.Tensor, members: torch.Tensor, generator) -> torch.Tensor:
+        """Run each row through its own member: rows sorted by member into a padded ``(E, m, d)`` block,
+        one batched forward, then scattered back. Balanced assignments need no padding."""
+        n = x.shape[0]
+        slot_of = torch.full((self.num_members,), -1, dtype=torch.long, device=x.device)
+        slot_of[self.elites] = torch.arange(self.elites.numel(), device=x.device)
+        slots = slot_of[members]
+        if n and slots.min() < 0:
+            raise ValueError(f"member indices must be elites {self.elites.tolist()}, got {members.unique().tolist()}")
+        order = torch.argsort(slots, stable=True)
+        counts = torch.bincount(slots, minlength=self.elites.numel())
+        width = int(counts.max()) if n else 0
+        sorted_slots = slots[order]
+        position = torch.arange(n, device=x.device) - (counts.cumsum(0) - counts)[sorted_slots]
+        if bool((counts == width).all()):
+            block = x[order].reshape(self.elites.numel(), width, x.shape[-1])
+        else:
+            block = x.new_zeros(self.elites.numel(), width, x.shape[-1])
+            block[sorted_slots, position] = x[order]
+        mean, logvar = self.net(block, self._elite_subset(), with_logvar=self._needs_logvar())
+        out = self._sample(mean.float(), None if logvar is None else logvar.float(), generator)[sorted_slots, position]
+        delta = torch.empty_like(out)
+        delta[order] = out
+        return delta

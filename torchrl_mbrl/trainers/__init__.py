@@ -1,0 +1,6 @@
+"""Training routines shared by the recipes."""
+from __future__ import annotations
+
+from torchrl_mbrl.trainers.dynamics import DynamicsTrainer, FitResult
+
+__all__ = ["DynamicsTrainer", "FitResult"]

@@ -1,0 +1,247 @@
+"""The one model-fitting routine every recipe uses."""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import ReplayBuffer
+
+from torchrl_mbrl.modules.world_model import EnsembleWorldModel
+from torchrl_mbrl.objectives.dynamics import DynamicsLoss
+
+__all__ = ["DynamicsTrainer", "FitResult"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class FitResult:
+    """What one :meth:`DynamicsTrainer.fit` did: per-epoch losses and the members kept."""
+
+    epochs: int
+    train_loss: list[float] = field(default_factory=list)
+    val_mse: list[list[float]] = field(default_factory=list)  # per epoch, per member
+    best_val_mse: list[float] | None = None
+    elites: list[int] | None = None
+
+
+class DynamicsTrainer:
+    """Fits an :class:`~torchrl_mbrl.modules.EnsembleWorldModel` on the transitions of a replay buffer.
+
+    Each :meth:`fit`: refits the normalisers on the training rows, holds out a random validation split,
+    trains each member on its own bootstrap resample (or its own shuffle of all rows) with the given
+    loss, evaluates every member's validation MSE (whitened targets) each epoch, stops once no member
+    has improved by ``improvement_threshold`` (relative) for ``patience`` epochs, restores every member's
+    best weights, and keeps the ``num_elites`` best members as the model's elites. With no hold-out it
+    trains ``epochs`` epochs and keeps all members. Losses are logged per epoch
+    (``model/train_loss``, ``model/val_mse``) to a TorchRL logger when given.
+
+    Args:
+        model: the ensemble to fit.
+        loss: the loss module (default :class:`~torchrl_mbrl.objectives.DynamicsLoss` of ``model``).
+        optimizer: a torch optimiser over the model's parameters (default Adam, ``lr``).
+        lr: learning rate of the default optimiser.
+        batch_size: rows per member per gradient step.
+        epochs: the most epochs per fit.
+        holdout_ratio / max_holdout: validation split (fraction, cap in rows); 0 disables it.
+        patience / improvement_threshold: early stopping.
+        bootstrap: each member trains on its own resample with replacement (PETS); else on all rows.
+        num_elites: members kept for prediction (default: all).
+        grad_clip: max gradient norm (None: no clipping).
+        reset_optimizer: start every fit with a fresh optimiser state (ME-TRPO does).
+        logger: a ``torchrl.record.loggers.Logger``.
+        seed: seeds the splits, resamples and shuffles.
+        slice_len: train on contiguous windows of this many transitions (``(K, B, slice_len)`` batches,
+            for :class:`~torchrl_mbrl.objectives.MultiStepDynamicsLoss`); the data must then be in
+            collection order, and windows that cross an episode end are masked by the loss through
+            ``done_key``. Windows, not transitions, are split into training and hold-out (overlapping
+            windows share transitions); validation scores the first transition of each hold-out window.
+        observation_key / action_key / next_observation_key / done_key: the replay buffer's entries.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(16,))
+        >>> data = TensorDict(observation=torch.randn(200, 3), action=torch.randn(200, 1), batch_size=[200])
+        >>> data["next", "observation"] = data["observation"] * 0.9
+        >>> result = DynamicsTrainer(model, epochs=3, seed=0).fit(data)
+        >>> result.epochs, len(result.val_mse[0])
+        (3, 2)
+    """
+
+    def __init__(
+        self,
+        model: EnsembleWorldModel,
+        *,
+        loss: torch.nn.Module | None = None,
+        optimizer: torch.optim.Optimizer | None = None,
+        lr: float = 1e-3,
+        batch_size: int = 256,
+        epochs: int = 100,
+        holdout_ratio: float = 0.2,
+        max_holdout: int = 5000,
+        patience: int = 5,
+        improvement_threshold: float = 0.01,
+        bootstrap: bool = True,
+        num_elites: int | None = None,
+        grad_clip: float | None = None,
+        reset_optimizer: bool = False,
+        logger=None,
+        seed: int | None = None,
+        slice_len: int = 1,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        next_observation_key: NestedKey = ("next", "observation"),
+        done_key: NestedKey = ("next", "done"),
+    ):
+        if not 0 <= holdout_ratio < 1:
+            raise ValueError(f"holdout_ratio must be in [0, 1), got {holdout_ratio}")
+        if batch_size < 1 or epochs < 1 or patience < 1 or slice_len < 1:
+            raise ValueError(
+                f"batch_size, epochs, patience and slice_len must be >= 1, got {batch_size}, {epochs}, {patience}, {slice_len}"
+            )
+        if num_elites is not None and not 1 <= num_elites <= model.num_members:
+            raise ValueError(f"num_elites must be in [1, {model.num_members}], got {num_elites}")
+        self.model = model
+        self.loss = loss if loss is not None else DynamicsLoss(model)
+        self.lr = lr
+        self.optimizer = optimizer if optimizer is not None else torch.optim.Adam(model.parameters(), lr=lr)
+        self._custom_optimizer = optimizer is not None
+        self.batch_size, self.epochs = batch_size, epochs
+        self.holdout_ratio, self.max_holdout = holdout_ratio, max_holdout
+        self.patience, self.improvement_threshold = patience, improvement_threshold
+        self.bootstrap, self.num_elites = bootstrap, num_elites
+        self.grad_clip, self.reset_optimizer = grad_clip, reset_optimizer
+        self.logger = logger
+        self.generator = torch.Generator()
+        if seed is not None:
+            self.generator.manual_seed(seed)
+        else:
+            self.generator.seed()
+        self.keys = (observation_key, action_key, next_observation_key)
+        self.slice_len, self.done_key = slice_len, done_key
+        self.total_epochs = 0  # across fits: the logger's x axis
+
+    def fit(self, data: TensorDictBase | ReplayBuffer, *, epochs: int | None = None) -> FitResult:
+        """Fit on every transition in ``data`` (a TensorDict of transitions or a replay buffer)."""
+        rows = self._rows(data)
+        n = rows.shape[0] - self.slice_len + 1  # training units: transitions or windows
+        if n < 2:
+            raise ValueError(f"need at least {self.slice_len + 1} transitions to fit a model, got {rows.shape[0]}")
+        model, k = self.model, self.model.num_members
+        perm = torch.randperm(n, generator=self.generator)
+        n_val = min(int(n * self.holdout_ratio), self.max_holdout)
+        if self.slice_len > 1:
+            windows = perm[n_val:, None] + torch.arange(self.slice_len)
+            val, train = rows[perm[:n_val]], rows[windows]  # train: (n_windows, slice_len)
+        else:
+            val, train = rows[perm[:n_val]], rows[perm[n_val:]]
+        obs_key, act_key, next_key = self.keys
+        model.fit_normalizers(train.get(obs_key), train.get(act_key), train.get(next_key))
+        if self.reset_optimizer and not self._custom_optimizer:
+            self.optimizer = torch.optim.Adam(model.parameters(), lr=self.lr)
+        n_train = train.shape[0]
+        member_rows = self.member_rows(n_train)
+        device = next(model.parameters()).device
+        train, val = train.to(device), val.to(device)
+
+        result = FitResult(epochs=0)
+        best = self._val_mse(val) if n_val else None
+        best_state = self._snapshot() if n_val else None
+        stale = 0
+        for _ in range(epochs if epochs is not None else self.epochs):
+            shuffle = torch.argsort(torch.rand(k, n_train, generator=self.generator), dim=1)
+            order = member_rows.gather(1, shuffle)
+            total, batches = 0.0, 0
+            for start in range(0, n_train, self.batch_size):
+                batch = train[order[:, start : start + self.batch_size].to(device)]  # (K, B) rows
+                losses = self.loss(batch)
+                loss = sum(v for key, v in losses.items() if key.startswith("loss_"))
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if self.grad_clip is not None:
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), self.grad_clip)
+                self.optimizer.step()
+                total += float(losses["loss_dynamics"].detach())
+                batches += 1
+            result.epochs += 1
+            self.total_epochs += 1
+            result.train_loss.append(total / batches)
+            self._log("model/train_loss", result.train_loss[-1])
+            if not n_val:
+                continue
+            mse = self._val_mse(val)
+            result.val_mse.append(mse.tolist())
+            self._log("model/val_mse", float(mse.mean()))
+            improved = (best - mse) / best.clamp_min(1e-12) > self.improvement_threshold
+            if improved.any():
+                best = torch.where(improved, mse, best)
+                self._snapshot(into=best_state, members=improved.nonzero().flatten())
+                stale = 0
+            else:
+                stale += 1
+                if stale >= self.patience:
+                    break
+        if n_val:
+            self._restore(best_state)
+            result.best_val_mse = best.tolist()
+            keep = self.num_elites or k
+            model.set_elites(torch.argsort(best)[:keep].cpu())
+        else:
+            model.set_elites(torch.arange(k))
+        result.elites = model.elites.tolist()
+        log.debug("model fit: %d epochs, train loss %.4g, elites %s", result.epochs, result.train_loss[-1], result.elites)
+        return result
+
+    def member_rows(self, n_train: int) -> torch.Tensor:
+        """``(K, n_train)`` training-row indices of each member for one fit: a bootstrap resample with
+        replacement per member, or every row for each member."""
+        k = self.model.num_members
+        if self.bootstrap:
+            return torch.randint(n_train, (k, n_train), generator=self.generator)
+        return torch.arange(n_train).expand(k, n_train)
+
+    # ---- helpers ------------------------------------------------------------------------------------------
+    def _rows(self, data: TensorDictBase | ReplayBuffer) -> TensorDictBase:
+        if isinstance(data, ReplayBuffer):
+            data = data[:]
+        if self.slice_len == 1:
+            return data.select(*self.keys).reshape(-1).to("cpu")
+        rows = data.select(*self.keys, self.done_key, strict=False).reshape(-1).to("cpu")
+        if self.done_key not in rows.keys(True):
+            raise KeyError(f"slice_len > 1 needs the episode ends at {self.done_key!r} in the data")
+        return rows
+
+    @torch.no_grad()
+    def _val_mse(self, val: TensorDictBase) -> torch.Tensor:
+        obs_key, act_key, next_key = self.keys
+        obs, act = val.get(obs_key), val.get(act_key)
+        target = self.model.normalized_target(obs, val.get(next_key))
+        mse = torch.zeros(self.model.num_members, device=obs.device)
+        for start in range(0, obs.shape[0], 8192):  # bounded memory for large hold-out sets
+            sl = slice(start, start + 8192)
+            mean, _ = self.model.member_outputs(obs[sl], act[sl])
+            mse += (mean - target[sl]).pow(2).sum(dim=(-2, -1))
+        return mse / target.numel()
+
+    def _member_params(self):
+        return [p for p in self.model.net.parameters() if p.ndim >= 1 and p.shape[0] == self.model.num_members]
+
+    def _snapshot(self, into: list[torch.Tensor] | None = None, members: torch.Tensor | None = None):
+        params = self._member_params()
+        if into is None:
+            return [p.detach().clone() for p in params]
+        for saved, p in zip(into, params):
+            saved[members] = p.detach()[members]
+        return into
+
+    @torch.no_grad()
+    def _restore(self, state: list[torch.Tensor]) -> None:
+        for saved, p in zip(state, self._member_params()):
+            p.copy_(saved)
+
+    def _log(self, name: str, value: float) -> None:
+        if self.logger is not None:
+            self.logger.log_scalar(name, value, step=self.total_epochs)
