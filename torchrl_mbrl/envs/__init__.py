@@ -30,6 +30,8 @@ __all__ = [
     "TerminationFunction",
     "TerminationHandling",
     "env_spec",
+    "env_state_dict",
+    "load_env_state_dict",
     "ground_truth_model",
     "make_env",
     "reward_module",
@@ -96,6 +98,24 @@ def make_env(
     if obs_noise > 0:
         transforms.append(ObservationNoise(obs_noise, noise_distribution, seed=obs_seed))
     return TransformedEnv(env, Compose(*transforms)) if transforms else env
+
+
+def env_state_dict(env: EnvBase) -> dict:
+    """The RNG streams of an env from :func:`make_env` (its reset RNG and its noise transforms'), so a
+    restored env draws the same initial states and noise as the original from that point on."""
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    state = {"base": base.state_dict()}
+    if isinstance(env, TransformedEnv):
+        state["transform"] = env.transform.state_dict()
+    return state
+
+
+def load_env_state_dict(env: EnvBase, state: dict) -> None:
+    """Restore what :func:`env_state_dict` saved."""
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    base.load_state_dict(state["base"])
+    if "transform" in state:
+        env.transform.load_state_dict(state["transform"])
 
 
 def _spawn_seeds(seed: int, n: int) -> list[int]:

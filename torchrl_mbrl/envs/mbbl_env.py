@@ -69,6 +69,7 @@ class MBBLEnv(EnvBase):
         return TensorDict._new_unsafe(entries, batch_size=torch.Size([]), device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        self._rng_before_reset = self._rng.bit_generator.state
         obs = self.simulator.reset(self._rng)
         self._t = 0
         observation = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
@@ -96,6 +97,16 @@ class MBBLEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         self._rng = np.random.default_rng(seed)
+
+    # The reset RNG travels with state_dict(), so a checkpointed run resets to the same states on resume.
+    # Saved right after a reset (no step since), it is the RNG as it was before that reset: loading it and
+    # resetting reproduces the episode that was about to start.
+    def get_extra_state(self) -> dict:
+        at_episode_start = self._t == 0 and getattr(self, "_rng_before_reset", None) is not None
+        return {"rng": self._rng_before_reset if at_episode_start else self._rng.bit_generator.state}
+
+    def set_extra_state(self, state: dict) -> None:
+        self._rng.bit_generator.state = state["rng"]
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         self.simulator.close()

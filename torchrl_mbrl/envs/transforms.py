@@ -32,6 +32,12 @@ class _Noise:
         else:
             self.generator.manual_seed(int(seed))
 
+    def get_state(self) -> torch.Tensor:
+        return self.generator.get_state()
+
+    def set_state(self, state: torch.Tensor) -> None:
+        self.generator.set_state(state)
+
     def sample_like(self, x: torch.Tensor) -> torch.Tensor:
         if self.distribution == "uniform":
             eps = torch.rand(x.shape, generator=self.generator, dtype=x.dtype).mul_(2).sub_(1)
@@ -64,6 +70,12 @@ class ActionNoise(Transform):
         super().__init__(in_keys=[], out_keys=[], in_keys_inv=[action_key], out_keys_inv=[action_key])
         self.noise = _Noise(sigma, distribution, seed)
 
+    def get_extra_state(self) -> dict:  # the noise stream travels with state_dict() (checkpoint / resume)
+        return {"generator": self.noise.get_state()}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.noise.set_state(state["generator"])
+
     def _inv_apply_transform(self, action: torch.Tensor) -> torch.Tensor:
         return self.noise.sample_like(action)
 
@@ -91,6 +103,12 @@ class ObservationNoise(Transform):
     ):
         super().__init__(in_keys=[observation_key], out_keys=[observation_key])
         self.noise = _Noise(sigma, distribution, seed)
+
+    def get_extra_state(self) -> dict:  # the noise stream travels with state_dict() (checkpoint / resume)
+        return {"generator": self.noise.get_state()}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.noise.set_state(state["generator"])
 
     def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
         return self.noise.sample_like(obs)

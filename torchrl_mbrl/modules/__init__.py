@@ -1,6 +1,7 @@
 """Learned models: vectorised ensembles and world models."""
 from __future__ import annotations
 
+from torchrl_mbrl.modules.actors import deterministic_actor, gaussian_actor, q_network, value_network
 from torchrl_mbrl.modules.ensemble import ACTIVATIONS, EnsembleLinear, EnsembleMLP
 from torchrl_mbrl.modules.normalizer import Normalizer
 from torchrl_mbrl.modules.world_model import PROPAGATIONS, EnsembleWorldModel, Propagation
@@ -13,4 +14,8 @@ __all__ = [
     "EnsembleWorldModel",
     "Normalizer",
     "Propagation",
+    "deterministic_actor",
+    "gaussian_actor",
+    "q_network",
+    "value_network",
 ]

@@ -201,8 +201,8 @@ class TRPOLoss(LossModule):
     def update_actor(self, tensordict: TensorDictBase) -> TensorDict:
         """One TRPO step on the actor, in place. Returns detached diagnostics: ``surrogate`` before the
         step, ``improvement``, ``kl`` after it, ``step_fraction`` (0: rejected) and ``expected_improvement``."""
+        advantage = self._advantage(tensordict).reshape(-1)  # GAE runs along the time (last) dimension first
         tensordict = tensordict.reshape(-1)
-        advantage = self._advantage(tensordict)
         params = [p for p in self.actor_network.parameters() if p.requires_grad]
         with torch.no_grad():
             old_dist = self._dist(tensordict)
@@ -237,8 +237,8 @@ class TRPOLoss(LossModule):
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """``loss_critic`` (0.5 * critic_coeff * MSE to the value target) and the detached
         ``loss_objective`` (negative surrogate at ratio 1 plus entropy bonus) for logging."""
+        advantage = self._advantage(tensordict).reshape(-1)
         flat = tensordict.reshape(-1)
-        advantage = self._advantage(flat)
         target = flat.get(self.tensor_keys.value_target).detach()
         value = self.critic_network(flat.copy()).get(self.tensor_keys.value)
         out = {"loss_critic": 0.5 * self.critic_coeff * (value - target).pow(2).mean()}

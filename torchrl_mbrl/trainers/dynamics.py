@@ -195,6 +195,15 @@ class DynamicsTrainer:
         log.debug("model fit: %d epochs, train loss %.4g, elites %s", result.epochs, result.train_loss[-1], result.elites)
         return result
 
+    def state_dict(self) -> dict:
+        """Optimiser, RNG and epoch counter (the model saves itself), for checkpoint / resume."""
+        return {"optimizer": self.optimizer.state_dict(), "generator": self.generator.get_state(), "total_epochs": self.total_epochs}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+        self.total_epochs = state["total_epochs"]
+
     def member_rows(self, n_train: int) -> torch.Tensor:
         """``(K, n_train)`` training-row indices of each member for one fit: a bootstrap resample with
         replacement per member, or every row for each member."""

@@ -1,0 +1,47 @@
+# GT-CEM: CEM on the true dynamics
+# Defaults: MBBL's pets_gt.sh (MBBL CEM). Per-env differences: env_overrides.yaml. Override on the command line:
+#   python recipes/gt_cem/gt_cem.py env=HalfCheetah seed=1 total_steps=200000
+env: InvertedPendulum
+seed: 0
+total_steps: 20000
+obs_noise: 0.0
+action_noise: 0.0
+device: cpu
+
+# model: the true simulator (GroundTruthDynamics), state rebuilt from each observation
+model: ground_truth
+num_particles: 1
+
+# planner: CEM as MBBL / PETS run it
+optimizer: cem              # cem | random_shooting
+population: 500
+num_elites: 50
+cem_iterations: 5
+cem_alpha: 0.1
+cem_init_variance: 0.25
+cem_min_variance: 1.0e-3
+horizon: 30
+autocast: null              # true: bfloat16 model forward while planning
+
+frames_per_batch: 1000      # env steps between log/checkpoint points (no learning)
+
+# termination handling in imagination: ignore | mask | penalty (the paper's appendix schemes)
+termination: ignore
+termination_penalty: 1.0
+
+# run bookkeeping (torchrl_mbrl.record.Run)
+run_dir: runs/gt_cem/${env}/seed${seed}
+logger: csv                 # csv | wandb | none
+wandb_project: torchrl_mbrl
+wandb_group: null
+wandb_mode: offline         # offline | online
+resume: false
+checkpoint_every: 1000     # env steps (at batch ends)
+progress: true
+
+hydra:
+  run:
+    dir: ${run_dir}
+  output_subdir: null
+  job:
+    chdir: false

@@ -1,0 +1,61 @@
+# PETS-CEM (Chua et al. 2018) on the MBBL suite
+# Defaults: PETS's code as MBBL ran it (POPLIN dmbrl configs). Per-env differences: env_overrides.yaml. Override on the command line:
+#   python recipes/pets_cem/pets_cem.py env=HalfCheetah seed=1 total_steps=200000
+env: CartPole
+seed: 0
+total_steps: 200000
+obs_noise: 0.0
+action_noise: 0.0
+device: cpu
+
+# model: PETS's PE ensemble, 5 probabilistic members, 4x200 swish, per-layer weight decay
+model: probabilistic        # probabilistic | deterministic | ground_truth
+num_members: 5
+hidden_sizes: [200, 200, 200, 200]
+activation: swish
+weight_decay: [2.5e-5, 5.0e-5, 7.5e-5, 7.5e-5, 1.0e-4]
+propagation: expectation    # expectation (E) | fixed_model (TS-inf) | random_model (TS-1) | distribution (DS)
+sample_aleatoric: false
+num_particles: 1
+model_lr: 1.0e-3
+model_batch_size: 32
+model_epochs: 5             # per refit (after every batch)
+holdout_ratio: 0.0
+max_holdout: 5000
+buffer_size: 200000
+
+# planner: CEM as MBBL / PETS run it
+optimizer: cem              # cem | random_shooting
+population: 500
+num_elites: 50
+cem_iterations: 5
+cem_alpha: 0.1
+cem_init_variance: 0.25
+cem_min_variance: 1.0e-3
+horizon: 30
+autocast: null              # true: bfloat16 model forward while planning
+
+# data: uniform random steps first, then one episode per batch (default 1000 steps; see env_overrides)
+init_random_steps: 1000
+frames_per_batch: 1000
+
+# termination handling in imagination: ignore | mask | penalty (the paper's appendix schemes)
+termination: ignore
+termination_penalty: 1.0
+
+# run bookkeeping (torchrl_mbrl.record.Run)
+run_dir: runs/pets_cem/${env}/seed${seed}
+logger: csv                 # csv | wandb | none
+wandb_project: torchrl_mbrl
+wandb_group: null
+wandb_mode: offline         # offline | online
+resume: false
+checkpoint_every: 1000     # env steps (at batch ends)
+progress: true
+
+hydra:
+  run:
+    dir: ${run_dir}
+  output_subdir: null
+  job:
+    chdir: false

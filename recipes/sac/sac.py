@@ -1,0 +1,86 @@
+"""SAC on the MBBL suite: TorchRL's SACLoss, Collector and replay buffer.
+
+Soft Actor-Critic, Haarnoja et al. 2018, https://arxiv.org/abs/1812.05905 (automatic temperature).
+
+    python recipes/sac/sac.py env=Pendulum seed=0 total_steps=200000
+    python recipes/sac/sac.py env=HalfCheetah logger=wandb resume=true
+
+Logs ``train/episode_return`` (and ``train/loss_*``, ``train/alpha``, ``time/updates_per_s``) against env
+steps; writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps.
+"""
+from __future__ import annotations
+
+import time
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.objectives import SACLoss, SoftUpdate
+
+from torchrl_mbrl.envs import env_spec, make_env
+from torchrl_mbrl.modules import gaussian_actor, q_network
+from torchrl_mbrl.record import Run, RunResults
+
+
+def train(cfg: DictConfig) -> RunResults:
+    run = Run.from_config(OmegaConf.to_container(cfg, resolve=True), algorithm="sac")
+    torch.manual_seed(cfg.seed)
+    device = torch.device(cfg.device)
+
+    # env and networks
+    env = make_env(cfg.env, seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
+    spec = env_spec(cfg.env)
+    sizes = dict(hidden_sizes=tuple(cfg.hidden_sizes), activation=cfg.activation)
+    actor = gaussian_actor(spec.observation_dim, spec.action_dim, squashed=True, **sizes).to(device)
+    qvalue = q_network(spec.observation_dim, spec.action_dim, **sizes).to(device)
+
+    # loss, target networks, optimisers, buffer
+    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=cfg.alpha_init, action_spec=env.action_spec)
+    loss.make_value_estimator(gamma=cfg.gamma)
+    target_update = SoftUpdate(loss, tau=cfg.tau)
+    optim_actor = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=cfg.lr)
+    optim_critic = torch.optim.Adam(loss.qvalue_network_params.values(True, True), lr=cfg.lr)
+    optim_alpha = torch.optim.Adam([loss.log_alpha], lr=cfg.lr)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device), batch_size=cfg.batch_size)
+
+    def update() -> dict[str, torch.Tensor]:
+        out = loss(buffer.sample())
+        (out["loss_qvalue"] + out["loss_actor"] + out["loss_alpha"]).backward()  # SACLoss detaches across terms
+        for optim in (optim_critic, optim_actor, optim_alpha):
+            optim.step()
+            optim.zero_grad()
+        target_update.step()
+        return {"train/loss_qvalue": out["loss_qvalue"], "train/loss_actor": out["loss_actor"], "train/alpha": out["alpha"]}
+
+    # the collector resets its env on creation: restore after, then reset, so a resumed run continues exactly
+    collector = Collector(
+        env, actor, frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device,
+        init_random_frames=cfg.init_random_steps,
+    )
+    state = {"actor": actor, "loss": loss, "optim_actor": optim_actor, "optim_critic": optim_critic,
+             "optim_alpha": optim_alpha, "buffer": buffer, "env": env}
+    if run.restore(state):
+        collector.reset()
+    collector.init_random_frames = max(0, cfg.init_random_steps - run.env_steps)
+
+    def on_batch(batch) -> dict | None:
+        buffer.extend(batch.reshape(-1))
+        if run.env_steps < cfg.init_random_steps:
+            return None
+        start, n_updates = time.perf_counter(), max(1, int(cfg.utd_ratio * batch.numel()))
+        for _ in range(n_updates):
+            metrics = update()
+        return {**metrics, "time/updates_per_s": n_updates / (time.perf_counter() - start)}
+
+    return run.loop(collector, state, on_batch)
+
+
+@hydra.main(config_path=".", config_name="config", version_base=None)
+def main(cfg: DictConfig) -> None:
+    train(cfg)
+
+
+if __name__ == "__main__":
+    main()

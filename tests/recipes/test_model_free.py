@@ -1,0 +1,88 @@
+"""The model-free recipes: smoke runs, config errors, exact resume, and learning on small tasks."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from hydra.errors import ConfigCompositionException
+
+from torchrl_mbrl.record import Run, RunResults
+
+TINY = {
+    "sac": ["total_steps=400", "init_random_steps=200", "frames_per_batch=200", "batch_size=32", "utd_ratio=0.25"],
+    "td3": ["total_steps=400", "init_random_steps=200", "frames_per_batch=200", "batch_size=32", "utd_ratio=0.25"],
+    "ppo": ["total_steps=400", "frames_per_batch=200", "epochs=2"],
+    "trpo": ["total_steps=400", "frames_per_batch=200", "value_epochs=1"],
+}
+
+
+@pytest.mark.parametrize("algo", sorted(TINY))
+def test_smoke(run_recipe, tmp_path, algo):
+    result = run_recipe(algo, "env=Pendulum", "logger=csv", *TINY[algo])
+    assert result.status == "finished" and result.env_steps == 400
+    assert result.episode_steps == [200, 400] and len(result.episode_returns) == 2
+    saved = RunResults.load(tmp_path / algo / "results.json")
+    assert saved.algorithm == algo and saved.config["env"] == "Pendulum" and "torch" in saved.versions
+    assert (tmp_path / algo / "logs" / "scalars" / "train" / "episode_return.csv").read_text().startswith("200,")
+    assert (tmp_path / algo / "checkpoint.pt").exists()
+
+
+def test_unknown_config_key_is_rejected(recipe_config):
+    with pytest.raises(ConfigCompositionException, match="learning_rate"):
+        recipe_config("sac", ["learning_rate=0.1"])
+
+
+def test_a_finished_run_is_not_overwritten(run_recipe, tmp_path):
+    run_recipe("ppo", "env=Pendulum", "logger=none", *TINY["ppo"])
+    with pytest.raises(FileExistsError, match="resume=true"):
+        run_recipe("ppo", "env=Pendulum", "logger=none", *TINY["ppo"])
+
+
+def _die_after(monkeypatch, steps: int):
+    """Make the run crash (as if killed) once it has recorded ``steps`` env steps."""
+    original = Run.record
+
+    def record(self, batch):
+        out = original(self, batch)
+        if self.env_steps >= steps:
+            raise KeyboardInterrupt("killed")
+        return out
+
+    monkeypatch.setattr(Run, "record", record)
+
+
+@pytest.mark.parametrize("algo", ["sac", "ppo"])
+def test_resume_continues_exactly(run_recipe, tmp_path, monkeypatch, algo):
+    common = ["env=Pendulum", "logger=csv", "checkpoint_every=400", *TINY[algo][1:], "total_steps=800"]
+    straight = run_recipe(algo, *common, run_dir=tmp_path / "straight")
+    with monkeypatch.context() as patch:
+        _die_after(patch, 600)  # after the checkpoint at 400: steps 400-600 are lost and redone
+        with pytest.raises(KeyboardInterrupt):
+            run_recipe(algo, *common, run_dir=tmp_path / "killed")
+    assert RunResults.load(tmp_path / "killed" / "results.json").status == "failed"
+    resumed = run_recipe(algo, *common, "resume=true", run_dir=tmp_path / "killed")
+    assert resumed.episode_steps == straight.episode_steps
+    assert resumed.episode_returns == straight.episode_returns  # same actions, same env draws
+    for name in ("train/episode_return.csv", "time/updates_per_s.csv"):
+        a = (tmp_path / "straight" / "logs" / "scalars" / name).read_text().splitlines()
+        b = (tmp_path / "killed" / "logs" / "scalars" / name).read_text().splitlines()
+        assert [line.split(",")[0] for line in a] == [line.split(",")[0] for line in b]  # no duplicate rows
+    a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)["objects"]["actor"]
+    b = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)["objects"]["actor"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_sac_learns_pendulum(run_recipe):
+    """The paper's SAC reaches 168 at 200k steps; a 6k-step run should reach 150 here."""
+    result = run_recipe("sac", "env=Pendulum", "logger=none", "total_steps=6000", "init_random_steps=1000")
+    best_window = max(np.mean(result.episode_returns[i : i + 5]) for i in range(len(result.episode_returns) - 4))
+    assert best_window >= 150, result.episode_returns
+
+
+@pytest.mark.parametrize("algo", ["ppo", "trpo"])
+def test_on_policy_improves_on_inverted_pendulum(run_recipe, algo):
+    """Random play scores about -205 on InvertedPendulum (paper: PPO -40.8, TRPO -27.6 at 200k steps).
+    After 60k steps the last 20 episodes must average above -150."""
+    result = run_recipe(algo, "env=InvertedPendulum", "logger=none", "total_steps=60000")
+    first, last = np.mean(result.episode_returns[:20]), np.mean(result.episode_returns[-20:])
+    assert first < -180 and last > -150, (first, last)

@@ -1,0 +1,107 @@
+"""The shooting recipes: smoke runs, per-env overrides, exact resume, and learning on small tasks."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from torchrl_mbrl.record import Run
+
+# small planners and models: the recipes' logic at CPU-test cost
+FAST = ["population=32", "num_elites=4", "cem_iterations=2", "horizon=5", "hidden_sizes=[32,32]", "model_epochs=2"]
+TINY = {
+    "pets_cem": ["total_steps=400", "init_random_steps=200", *FAST, "weight_decay=0"],
+    "pets_rs": ["total_steps=400", "init_random_steps=200", *FAST, "weight_decay=0"],
+    "rs": ["total_steps=400", "init_random_steps=200", "frames_per_batch=200", *FAST],
+    "gt_rs": ["total_steps=400", "frames_per_batch=200", "population=32", "horizon=5"],
+    "gt_cem": ["total_steps=400", "frames_per_batch=200", "population=32", "num_elites=4", "cem_iterations=2", "horizon=5"],
+}
+
+
+@pytest.mark.parametrize("algo", sorted(TINY))
+def test_smoke(run_recipe, tmp_path, algo):
+    result = run_recipe(algo, "env=Pendulum", "logger=csv", *TINY[algo])
+    assert result.status == "finished" and result.env_steps == 400 and result.episode_steps == [200, 400]
+    scalars = tmp_path / algo / "logs" / "scalars"
+    assert (scalars / "time" / "planning_s.csv").exists()
+    assert (scalars / "model").exists() == (not algo.startswith("gt"))
+
+
+def test_env_overrides_apply_unless_given_on_the_command_line(recipe_config, tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    here = Path(__file__).resolve().parents[2] / "recipes"
+    spec = importlib.util.spec_from_file_location("shooting", here / "common" / "shooting.py")
+    shooting = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(shooting)
+    cfg = recipe_config("gt_cem", ["env=HalfCheetah"])
+    assert shooting.apply_env_overrides(cfg, here / "gt_cem", ["env=HalfCheetah"]).horizon == 100
+    cfg = recipe_config("gt_cem", ["env=HalfCheetah", "horizon=7"])
+    assert shooting.apply_env_overrides(cfg, here / "gt_cem", ["env=HalfCheetah", "horizon=7"]).horizon == 7
+    cfg = recipe_config("pets_cem", ["env=Reacher"])
+    assert shooting.apply_env_overrides(cfg, here / "pets_cem", ["env=Reacher"]).frames_per_batch == 50
+    assert OmegaConf.to_container(recipe_config("gt_cem", []))["horizon"] == 30
+
+
+def test_resume_gives_the_same_actions_and_logs(run_recipe, tmp_path, monkeypatch):
+    common = ["env=Pendulum", "logger=csv", "checkpoint_every=400", *TINY["pets_cem"][1:], "total_steps=800"]
+    straight = run_recipe("pets_cem", *common, run_dir=tmp_path / "straight")
+    original = Run.record
+
+    def record(self, batch):  # die (as if killed) at 600 steps, after the checkpoint at 400
+        out = original(self, batch)
+        if self.env_steps >= 600:
+            raise KeyboardInterrupt("killed")
+        return out
+
+    with monkeypatch.context() as patch:
+        patch.setattr(Run, "record", record)
+        with pytest.raises(KeyboardInterrupt):
+            run_recipe("pets_cem", *common, run_dir=tmp_path / "killed")
+    resumed = run_recipe("pets_cem", *common, "resume=true", run_dir=tmp_path / "killed")
+    assert resumed.episode_returns == straight.episode_returns
+    a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)["objects"]
+    b = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)["objects"]
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
+    stored_a, stored_b = a["buffer"]["_storage"]["_storage"], b["buffer"]["_storage"]["_storage"]
+    for key in ("action", "observation"):  # the 800 rows written (the rest of the storage is unset memory)
+        assert torch.equal(stored_a[key][:800], stored_b[key][:800])
+    for name in ("train/episode_return.csv", "model/train_loss.csv"):
+        lines_a = (tmp_path / "straight" / "logs" / "scalars" / name).read_text().splitlines()
+        lines_b = (tmp_path / "killed" / "logs" / "scalars" / name).read_text().splitlines()
+        assert [l.split(",")[0] for l in lines_a] == [l.split(",")[0] for l in lines_b]
+
+
+def test_pets_cem_solves_cartpole_within_ten_episodes(run_recipe):
+    """Paper: 199.5 at 200k steps. A 5-member PE ensemble (2x64 here, for CPU cost) and a 200-sample CEM."""
+    result = run_recipe(
+        "pets_cem", "env=CartPole", "logger=none", "total_steps=1200", "init_random_steps=200", "population=200",
+        "num_elites=20", "cem_iterations=3", "horizon=15", "hidden_sizes=[64,64]", "weight_decay=0", "model_epochs=20",
+    )
+    assert len(result.episode_returns) <= 10 and max(result.episode_returns) >= 190, result.episode_returns
+
+
+@pytest.mark.parametrize(
+    "env,steps,threshold,extra",
+    [
+        ("InvertedPendulum", 200, -1.0, ["population=100", "num_elites=10", "cem_iterations=3", "horizon=15"]),  # paper -0.2
+        ("Pendulum", 600, 150.0, ["population=200", "num_elites=20"]),  # paper 170.5 +- 35.2
+    ],
+)
+def test_gt_cem_reaches_the_paper_level(run_recipe, env, steps, threshold, extra):
+    result = run_recipe("gt_cem", f"env={env}", "logger=none", f"total_steps={steps}", "frames_per_batch=100", *extra)
+    # the median episode: an occasional start near the unstable top is held there by a 30-step horizon
+    assert np.median(result.episode_returns) >= threshold, result.episode_returns
+
+
+def test_rs_learns_inverted_pendulum(run_recipe):
+    """Paper: -0.0. MBBL's RS with a 2x200 net (not 1000x1000) and 500 random steps (not 10k), for CPU cost."""
+    result = run_recipe(
+        "rs", "env=InvertedPendulum", "logger=none", "total_steps=1000", "init_random_steps=500", "frames_per_batch=100",
+        "hidden_sizes=[200,200]", "model_epochs=30", "population=500",
+    )
+    assert np.mean(result.episode_returns[:5]) < -150  # random play
+    assert np.mean(result.episode_returns[-3:]) > -5.0, result.episode_returns

@@ -1,0 +1,117 @@
+"""Policy and value networks of the model-free baselines and the Dyna recipes, as TorchRL modules."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn.distributions.continuous import AddStateIndependentNormalScale
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal
+
+__all__ = ["deterministic_actor", "gaussian_actor", "q_network", "value_network"]
+
+_ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "swish": nn.SiLU, "elu": nn.ELU}
+
+
+def _activation(name: str) -> type[nn.Module]:
+    if name not in _ACTIVATIONS:
+        raise ValueError(f"unknown activation {name!r}; valid: {', '.join(_ACTIVATIONS)}")
+    return _ACTIVATIONS[name]
+
+
+def gaussian_actor(
+    observation_dim: int,
+    action_dim: int,
+    *,
+    hidden_sizes: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+    squashed: bool = False,
+    state_dependent_std: bool = False,
+    init_log_std: float = 0.0,
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+) -> ProbabilisticActor:
+    """A Gaussian policy: ``IndependentNormal`` (PPO/TRPO as MBBL ran them: unbounded, state-independent
+    log-std starting at ``init_log_std``) or, with ``squashed=True``, ``TanhNormal`` within [-1, 1]
+    (SAC, with a state-dependent std). Writes ``action``, ``loc``, ``scale`` and ``action_log_prob``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> actor = gaussian_actor(3, 1)
+        >>> actor(TensorDict(observation=torch.zeros(5, 3), batch_size=[5]))["action"].shape
+        torch.Size([5, 1])
+    """
+    act = _activation(activation)
+    if state_dependent_std or squashed:
+        head = nn.Sequential(
+            MLP(in_features=observation_dim, out_features=2 * action_dim, num_cells=list(hidden_sizes), activation_class=act),
+            NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
+        )
+    else:
+        head = nn.Sequential(
+            MLP(in_features=observation_dim, out_features=action_dim, num_cells=list(hidden_sizes), activation_class=act),
+            AddStateIndependentNormalScale(action_dim, scale_mapping="exp", init_value=init_log_std),
+        )
+    module = TensorDictModule(head, in_keys=[observation_key], out_keys=["loc", "scale"])
+    if squashed:
+        return ProbabilisticActor(
+            module, in_keys=["loc", "scale"], out_keys=[action_key], distribution_class=TanhNormal,
+            distribution_kwargs={"low": -1.0, "high": 1.0}, return_log_prob=True,
+        )
+    return ProbabilisticActor(
+        module, in_keys=["loc", "scale"], out_keys=[action_key], distribution_class=IndependentNormal, return_log_prob=True
+    )
+
+
+def deterministic_actor(
+    observation_dim: int,
+    action_dim: int,
+    *,
+    hidden_sizes: Sequence[int] = (256, 256),
+    activation: str = "relu",
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+) -> TensorDictModule:
+    """``a = tanh(MLP(o))`` in [-1, 1] (TD3)."""
+    net = nn.Sequential(
+        MLP(in_features=observation_dim, out_features=action_dim, num_cells=list(hidden_sizes), activation_class=_activation(activation)),
+        nn.Tanh(),
+    )
+    return TensorDictModule(net, in_keys=[observation_key], out_keys=[action_key])
+
+
+class _Concat(nn.Module):
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([observation, action], -1))
+
+
+def q_network(
+    observation_dim: int,
+    action_dim: int,
+    *,
+    hidden_sizes: Sequence[int] = (256, 256),
+    activation: str = "relu",
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+) -> TensorDictModule:
+    """``Q(o, a)``, written to ``state_action_value`` (SAC, TD3)."""
+    net = MLP(in_features=observation_dim + action_dim, out_features=1, num_cells=list(hidden_sizes), activation_class=_activation(activation))
+    return TensorDictModule(_Concat(net), in_keys=[observation_key, action_key], out_keys=["state_action_value"])
+
+
+def value_network(
+    observation_dim: int,
+    *,
+    hidden_sizes: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+    observation_key: NestedKey = "observation",
+) -> TensorDictModule:
+    """``V(o)``, written to ``state_value`` (PPO, TRPO)."""
+    net = MLP(in_features=observation_dim, out_features=1, num_cells=list(hidden_sizes), activation_class=_activation(activation))
+    return TensorDictModule(net, in_keys=[observation_key], out_keys=["state_value"])

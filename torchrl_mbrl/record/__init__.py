@@ -1,0 +1,7 @@
+"""Run bookkeeping shared by every recipe: results files, logging, progress, checkpoints."""
+from __future__ import annotations
+
+from torchrl_mbrl.record.results import RESULTS_FORMAT, RunResults, library_versions
+from torchrl_mbrl.record.run import LOGGERS, Run
+
+__all__ = ["LOGGERS", "RESULTS_FORMAT", "Run", "RunResults", "library_versions"]

@@ -1,0 +1,101 @@
+"""The results file every recipe writes and the benchmark harness reads."""
+from __future__ import annotations
+
+import json
+import os
+import platform
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["RESULTS_FORMAT", "RunResults", "library_versions"]
+
+RESULTS_FORMAT = "torchrl_mbrl.results/1"
+
+
+def library_versions() -> dict[str, str]:
+    """Versions of the libraries a result depends on."""
+    import gymnasium
+    import mujoco
+    import tensordict
+    import torch
+    import torchrl
+
+    import torchrl_mbrl
+
+    return {
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torchrl": torchrl.__version__,
+        "tensordict": tensordict.__version__,
+        "gymnasium": gymnasium.__version__,
+        "mujoco": mujoco.__version__,
+        "torchrl_mbrl": torchrl_mbrl.__version__,
+    }
+
+
+@dataclass
+class RunResults:
+    """One run: its identity, configuration, and the return of every finished training episode.
+
+    ``episode_steps[i]`` is the number of env steps taken when episode ``i`` ended; ``status`` is
+    ``"running"`` until the run completes (``"finished"``) or dies (``"failed"``, with ``error``).
+
+    Examples:
+        >>> r = RunResults("sac", "Pendulum", 0, episode_steps=[200, 400, 600], episode_returns=[-10.0, 50.0, 150.0])
+        >>> r.final_performance(window=400)   # episodes ending in the last 400 steps
+        100.0
+    """
+
+    algorithm: str
+    env: str
+    seed: int
+    config: dict = field(default_factory=dict)
+    total_steps: int = 0
+    env_steps: int = 0
+    episode_steps: list[int] = field(default_factory=list)
+    episode_returns: list[float] = field(default_factory=list)
+    episode_lengths: list[int] = field(default_factory=list)
+    wall_clock_s: float = 0.0
+    status: str = "running"
+    error: str | None = None
+    versions: dict = field(default_factory=dict)
+    format: str = RESULTS_FORMAT
+
+    def add_episode(self, step: int, episode_return: float, length: int) -> None:
+        self.episode_steps.append(int(step))
+        self.episode_returns.append(float(episode_return))
+        self.episode_lengths.append(int(length))
+
+    def final_performance(self, window: int = 5000) -> float:
+        """The paper's metric: mean return of the episodes that ended in the last ``window`` env steps
+        (the last episode if none did); NaN for a run with no finished episode."""
+        if not self.episode_returns:
+            return float("nan")
+        steps = np.asarray(self.episode_steps)
+        last = max(self.env_steps, int(steps[-1]))
+        mask = steps > last - window
+        returns = np.asarray(self.episode_returns)
+        return float(returns[mask].mean()) if mask.any() else float(returns[-1])
+
+    def truncate(self, env_steps: int) -> None:
+        """Drop the episodes recorded after ``env_steps`` (on resume from a checkpoint)."""
+        keep = sum(1 for s in self.episode_steps if s <= env_steps)
+        del self.episode_steps[keep:], self.episode_returns[keep:], self.episode_lengths[keep:]
+        self.env_steps = env_steps
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write as JSON, atomically (a reader never sees a half-written file)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(json.dumps(asdict(self), indent=1))
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> RunResults:
+        data = json.loads(Path(path).read_text())
+        if data.get("format") != RESULTS_FORMAT:
+            raise ValueError(f"{path}: not a {RESULTS_FORMAT} results file (format {data.get('format')!r})")
+        return cls(**data)

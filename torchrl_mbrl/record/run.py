@@ -1,0 +1,313 @@
+"""One training run's bookkeeping: directory, logger, progress, episode returns, results file, checkpoints."""
+from __future__ import annotations
+
+import logging
+import os
+import random
+import time
+from pathlib import Path
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import EnvBase
+
+from torchrl_mbrl.envs import env_state_dict, load_env_state_dict
+
+from torchrl_mbrl.record.results import RunResults, library_versions
+
+__all__ = ["LOGGERS", "Run"]
+
+log = logging.getLogger(__name__)
+
+LOGGERS = ("csv", "wandb", "none")
+
+
+def _rng_state() -> dict:
+    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["random"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _state_of(obj: Any) -> Any:
+    if isinstance(obj, EnvBase):  # an env's state is its RNG streams (see env_state_dict)
+        return env_state_dict(obj)
+    return obj.state_dict() if hasattr(obj, "state_dict") else obj
+
+
+RUN_OPTIONS = ("run_dir", "logger", "wandb_project", "wandb_group", "wandb_mode", "resume", "checkpoint_every", "progress")
+
+
+class Run:
+    """Everything a recipe records, in one run directory::
+
+        run_dir/results.json       the shared results file (RunResults), rewritten as episodes finish
+        run_dir/checkpoint.pt      the latest checkpoint (atomic), for resume=True
+        run_dir/logs/scalars/...   CSV logs (TorchRL CSVLogger), or run_dir/wandb for wandb
+
+    :meth:`record` reads finished episodes out of collector batches (``("next", "reward")`` and
+    ``("next", "done")``, time the last batch dimension), logs ``train/episode_return`` against env steps,
+    and advances the progress bar (or a periodic log line without a terminal). :meth:`checkpoint` saves
+    the ``state_dict()`` of every object it is given plus the RNG states and the run's own position;
+    :meth:`restore` loads them back, truncates the logs to the checkpoint, and returns True.
+
+    Args:
+        run_dir: the run's directory.
+        algorithm / env / seed / config: the run's identity (written to the results file).
+        total_steps: the env-step budget.
+        logger: one of :data:`LOGGERS`.
+        wandb_project / wandb_group / wandb_mode: wandb settings (``"offline"`` or ``"online"``).
+        resume: continue from ``run_dir/checkpoint.pt`` if it exists.
+        checkpoint_every: env steps between checkpoints (0: only at the end).
+        progress: show a progress bar.
+    """
+
+    def __init__(
+        self,
+        run_dir: str | os.PathLike,
+        *,
+        algorithm: str,
+        env: str,
+        seed: int,
+        config: dict | None = None,
+        total_steps: int,
+        logger: str = "csv",
+        wandb_project: str = "torchrl_mbrl",
+        wandb_group: str | None = None,
+        wandb_mode: str = "offline",
+        resume: bool = False,
+        checkpoint_every: int = 0,
+        progress: bool = True,
+    ):
+        if logger not in LOGGERS:
+            raise ValueError(f"unknown logger {logger!r}; valid: {', '.join(LOGGERS)}")
+        if total_steps < 1 or checkpoint_every < 0:
+            raise ValueError(f"need total_steps >= 1 and checkpoint_every >= 0, got {total_steps}, {checkpoint_every}")
+        self.dir = Path(run_dir)
+        self.checkpoint_path = self.dir / "checkpoint.pt"
+        self.results_path = self.dir / "results.json"
+        if not resume and self.results_path.exists():
+            raise FileExistsError(f"{self.dir} already holds a run; pass resume=true to continue it or choose another run_dir")
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.resume = resume
+        self.results = RunResults(
+            algorithm, env, int(seed), config=dict(config or {}), total_steps=int(total_steps), versions=library_versions()
+        )
+        self.checkpoint_every = checkpoint_every
+        self._next_checkpoint = checkpoint_every or None
+        self._carry_return: torch.Tensor | None = None  # per-env return of the episode in progress
+        self._carry_length: torch.Tensor | None = None
+        self._elapsed = 0.0
+        self._started = time.perf_counter()
+        self.logger = self._make_logger(logger, wandb_project, wandb_group, wandb_mode)
+        self._progress = None
+        self._show_progress = progress
+        self._last_log = time.perf_counter()
+
+    @classmethod
+    def from_config(cls, config: dict, *, algorithm: str) -> Run:
+        """A run from a recipe's flat config (``env``, ``seed``, ``total_steps`` and :data:`RUN_OPTIONS`)."""
+        missing = [k for k in ("env", "seed", "total_steps", "run_dir") if k not in config]
+        if missing:
+            raise KeyError(f"the recipe config lacks {missing}")
+        options = {k: config[k] for k in RUN_OPTIONS if k in config}
+        return cls(
+            options.pop("run_dir"), algorithm=algorithm, env=config["env"], seed=config["seed"], config=config,
+            total_steps=config["total_steps"], **options,
+        )
+
+    # ---- position -----------------------------------------------------------------------------------------
+    @property
+    def env_steps(self) -> int:
+        return self.results.env_steps
+
+    @property
+    def done(self) -> bool:
+        return self.env_steps >= self.results.total_steps
+
+    # ---- logging ------------------------------------------------------------------------------------------
+    def _make_logger(self, kind: str, project: str, group: str | None, mode: str):
+        if kind == "none":
+            return None
+        if kind == "csv":
+            from torchrl.record.loggers import CSVLogger
+
+            return CSVLogger(exp_name="logs", log_dir=str(self.dir))
+        from torchrl.record.loggers import WandbLogger
+
+        if mode not in ("offline", "online"):
+            raise ValueError(f"unknown wandb_mode {mode!r}; valid: offline, online")
+        name = f"{self.results.algorithm}-{self.results.env}-seed{self.results.seed}"
+        return WandbLogger(
+            exp_name=name, save_dir=str(self.dir), project=project, group=group, offline=mode == "offline",
+            config=self.results.config, id=name if self.resume else None, resume="allow" if self.resume else None,
+        )
+
+    def log(self, metrics: dict[str, float], step: int | None = None) -> None:
+        """Log scalars (names like ``train/...``, ``time/...``) at ``step`` (default: the env step)."""
+        if self.logger is None:
+            return
+        step = self.env_steps if step is None else step
+        for name, value in metrics.items():
+            self.logger.log_scalar(name, float(value.detach()) if torch.is_tensor(value) else float(value), step=step)
+
+    def record(self, batch: TensorDictBase) -> list[float]:
+        """Account for a collector batch: advance env steps, close finished episodes, log their returns.
+
+        Returns the returns of the episodes that ended in this batch."""
+        reward = batch.get(("next", "reward")).reshape(*batch.batch_size)
+        done = batch.get(("next", "done")).reshape(*batch.batch_size)
+        if batch.batch_dims == 1:
+            reward, done = reward.unsqueeze(0), done.unsqueeze(0)
+        n_envs, horizon = reward.shape
+        if self._carry_return is None or self._carry_return.shape[0] != n_envs:
+            self._carry_return = torch.zeros(n_envs, dtype=torch.float64)
+            self._carry_length = torch.zeros(n_envs, dtype=torch.long)
+        finished = []
+        reward, done = reward.double().cpu(), done.cpu()
+        start = self.env_steps
+        for t in range(horizon):  # Python over time only, for the few episode ends; sums are vectorised
+            self._carry_return += reward[:, t]
+            self._carry_length += 1
+            for e in done[:, t].nonzero().flatten().tolist():
+                step = start + (t + 1) * n_envs
+                finished.append(float(self._carry_return[e]))
+                self.results.add_episode(step, finished[-1], int(self._carry_length[e]))
+                self.log({"train/episode_return": finished[-1], "train/episode_length": int(self._carry_length[e])}, step)
+                self._carry_return[e] = 0.0
+                self._carry_length[e] = 0
+        self.results.env_steps = start + n_envs * horizon
+        self._update_progress(n_envs * horizon)
+        if finished:
+            self.save_results()
+        return finished
+
+    def _update_progress(self, steps: int) -> None:
+        elapsed = self._elapsed + time.perf_counter() - self._started
+        fps = self.env_steps / max(elapsed, 1e-9)
+        last = self.results.episode_returns[-1] if self.results.episode_returns else float("nan")
+        if self._show_progress:
+            if self._progress is None:
+                from tqdm.auto import tqdm
+
+                self._progress = tqdm(total=self.results.total_steps, initial=self.env_steps - steps, unit="step",
+                                      desc=f"{self.results.algorithm} {self.results.env} seed {self.results.seed}")
+            self._progress.update(steps)
+            self._progress.set_postfix(ret=f"{last:.1f}", fps=f"{fps:.0f}", refresh=False)
+        elif time.perf_counter() - self._last_log > 30:
+            log.info("step %d/%d  last return %.1f  %.0f steps/s", self.env_steps, self.results.total_steps, last, fps)
+            self._last_log = time.perf_counter()
+
+    def save_results(self) -> None:
+        self.results.wall_clock_s = self._elapsed + time.perf_counter() - self._started
+        self.results.save(self.results_path)
+
+    # ---- checkpoints --------------------------------------------------------------------------------------
+    def checkpoint_due(self) -> bool:
+        return self._next_checkpoint is not None and self.env_steps >= self._next_checkpoint
+
+    def checkpoint(self, state: dict[str, Any]) -> None:
+        """Save ``{name: obj.state_dict()}`` for each object (or the value itself if it has no
+        ``state_dict``), the RNG states and the run's position, atomically."""
+        payload = {
+            "objects": {k: _state_of(v) for k, v in state.items()},
+            "rng": _rng_state(),
+            "results": self.results,
+            "carry": (self._carry_return, self._carry_length),
+            "elapsed": self._elapsed + time.perf_counter() - self._started,
+        }
+        tmp = self.checkpoint_path.with_suffix(".tmp")
+        torch.save(payload, tmp)
+        os.replace(tmp, self.checkpoint_path)
+        if self.checkpoint_every:
+            while self._next_checkpoint <= self.env_steps:
+                self._next_checkpoint += self.checkpoint_every
+        self.save_results()
+
+    def restore(self, state: dict[str, Any]) -> bool:
+        """Load the checkpoint into the given objects (same names as saved); False if there is none or
+        resume is off. Values without ``load_state_dict`` are returned through ``state`` (replaced)."""
+        if not (self.resume and self.checkpoint_path.exists()):
+            if self.resume:
+                log.info("resume requested but %s has no checkpoint: starting afresh", self.dir)
+            return False
+        payload = torch.load(self.checkpoint_path, weights_only=False)
+        for name, obj in state.items():
+            saved = payload["objects"][name]
+            if isinstance(obj, EnvBase):
+                load_env_state_dict(obj, saved)
+            elif hasattr(obj, "load_state_dict"):
+                obj.load_state_dict(saved)
+            else:
+                state[name] = saved
+        _set_rng_state(payload["rng"])
+        self.results = payload["results"]
+        self._carry_return, self._carry_length = payload["carry"]
+        if self._carry_length is not None and bool((self._carry_length > 0).any()):
+            log.warning("the checkpoint fell inside an episode: the resumed run starts a new one")
+            self._carry_return.zero_()
+            self._carry_length.zero_()
+        self._elapsed = payload["elapsed"]
+        self._started = time.perf_counter()
+        if self.checkpoint_every:
+            self._next_checkpoint = (self.env_steps // self.checkpoint_every + 1) * self.checkpoint_every
+        self._truncate_csv_logs(self.env_steps)
+        log.info("resumed %s at env step %d", self.dir, self.env_steps)
+        return True
+
+    def _truncate_csv_logs(self, step: int) -> None:
+        """Drop CSV rows written after the checkpoint, so the resumed run's logs have no duplicates."""
+        for path in (self.dir / "logs" / "scalars").rglob("*.csv"):
+            lines = path.read_text().splitlines()
+            kept = [line for line in lines if line and int(float(line.split(",")[0])) <= step]
+            path.write_text("".join(line + "\n" for line in kept))
+
+    # ---- the loop -----------------------------------------------------------------------------------------
+    def loop(self, collector, state: dict[str, Any], on_batch: Callable[[TensorDictBase], dict | None]) -> RunResults:
+        """Drive a recipe: for each collector batch, record it, call ``on_batch`` (the recipe's learning
+        step; the metrics it returns are logged), stop at ``total_steps`` and checkpoint ``state`` when due
+        and at the end. A crash marks the results file ``"failed"`` with the error."""
+        with self:
+            for batch in collector:
+                self.record(batch)
+                metrics = on_batch(batch)
+                if metrics:
+                    self.log(metrics)
+                if self.done:
+                    break
+                if self.checkpoint_due():
+                    self.checkpoint(state)
+            collector.shutdown()
+            self.checkpoint(state)
+        return self.finish()
+
+    # ---- end ----------------------------------------------------------------------------------------------
+    def __enter__(self) -> Run:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc is not None:
+            self.finish("failed", f"{exc_type.__name__}: {exc}")
+        return False
+
+    def finish(self, status: str = "finished", error: str | None = None) -> RunResults:
+        self.results.status, self.results.error = status, error
+        self.save_results()
+        if self._progress is not None:
+            self._progress.close()
+        if self.logger is not None and hasattr(self.logger, "experiment") and status != "running":
+            finish = getattr(self.logger.experiment, "finish", None)
+            if callable(finish):
+                finish()
+        return self.results
