@@ -13,6 +13,8 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
+from torchrl.record.loggers import CSVLogger, WandbLogger
+from tqdm.auto import tqdm
 
 from torchrl_mbrl.envs import env_state_dict, load_env_state_dict
 
@@ -141,11 +143,7 @@ class Run:
         if kind == "none":
             return None
         if kind == "csv":
-            from torchrl.record.loggers import CSVLogger
-
             return CSVLogger(exp_name="logs", log_dir=str(self.dir))
-        from torchrl.record.loggers import WandbLogger
-
         if mode not in ("offline", "online"):
             raise ValueError(f"unknown wandb_mode {mode!r}; valid: offline, online")
         name = f"{self.results.algorithm}-{self.results.env}-seed{self.results.seed}"
@@ -199,8 +197,6 @@ class Run:
         last = self.results.episode_returns[-1] if self.results.episode_returns else float("nan")
         if self._show_progress:
             if self._progress is None:
-                from tqdm.auto import tqdm
-
                 self._progress = tqdm(total=self.results.total_steps, initial=self.env_steps - steps, unit="step",
                                       desc=f"{self.results.algorithm} {self.results.env} seed {self.results.seed}")
             self._progress.update(steps)

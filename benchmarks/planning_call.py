@@ -1,0 +1,132 @@
+"""One PETS-CEM planning call at PETS's HalfCheetah settings: ours against a plain torch CEM and TorchRL's CEMPlanner.
+
+Settings: 5-member probabilistic ensemble 4x200 swish (HalfCheetah 17 + 6 -> 17), population 500, 50
+elites, 5 iterations, horizon 30, 20 particles per candidate, TS-inf propagation with aleatoric sampling
+(PE-TS-inf, every particle evaluated). Rows in the same run:
+  * ours (MPCPlanner + CEMOptimizer on ImaginedEnv), fp32 and bf16 autocast;
+  * a plain torch CEM loop doing the same math (hand-written batched matmuls), fp32 and bf16;
+  * ours with TS-inf and no aleatoric sampling, where the 20 particles of a candidate repeat its 5
+    members' predictions and the planner evaluates each distinct one once (same returns, 1/4 the rows);
+  * TorchRL's CEMPlanner on the same ImaginedEnv: it has no particles, so it runs 1 particle with the
+    ensemble mean, next to ours at the same 1-particle setting.
+
+    python benchmarks/planning_call.py                 # about 2 minutes on 2 CPU cores
+    python benchmarks/planning_call.py --repeats 5 --particles 20
+"""
+from __future__ import annotations
+
+import argparse
+import math
+
+import torch
+from tensordict import TensorDict
+from torchrl.modules import CEMPlanner
+
+from timing import markdown_table, median_seconds
+from torchrl_mbrl.envs import ImaginedEnv
+from torchrl_mbrl.modules import EnsembleWorldModel
+from torchrl_mbrl.planners import CEMOptimizer, MPCPlanner
+
+OBS, ACT = 17, 6
+
+
+def plain_cem(model: EnsembleWorldModel, obs: torch.Tensor, population: int, elites: int, iterations: int,
+              horizon: int, particles: int, bf16: bool) -> torch.Tensor:
+    """PETS's CEM with TS-inf particles, written directly against the ensemble's weights."""
+    k = model.num_members
+    w = [layer.weight for layer in model.net.layers]
+    b = [layer.bias for layer in model.net.layers]
+    in_mu, in_sd = model.input_normalizer.mean, model.input_normalizer.std
+    t_mu, t_sd = model.target_normalizer.mean, model.target_normalizer.std
+    max_lv, min_lv = model.net.max_logvar, model.net.min_logvar
+    mean = torch.zeros(horizon, ACT)
+    var = torch.full((horizon, ACT), 0.25)
+    lo = 0.5 * (1 + math.erf(-math.sqrt(2)))
+    per = particles // k  # particles of a candidate on each member
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        for _ in range(iterations):
+            std = torch.minimum(torch.minimum(mean + 1, 1 - mean).div(2).pow(2), var).sqrt()
+            u = torch.rand(population, horizon, ACT) * (1 - 2 * lo) + lo
+            samples = mean + std * math.sqrt(2) * torch.erfinv(2 * u - 1)
+            # rows grouped by member: (K, population * per)
+            acts = samples[None, :, None].expand(k, population, per, horizon, ACT).reshape(k, -1, horizon, ACT)
+            state = obs.expand(k, population * per, OBS)
+            ret = torch.zeros(k, population * per)
+            for t in range(horizon):
+                a = acts[:, :, t]
+                h = (torch.cat([state, a], -1) - in_mu) / in_sd
+                for i in range(len(w)):
+                    h = torch.baddbmm(b[i], h, w[i])
+                    if i < len(w) - 1:
+                        h = torch.nn.functional.silu(h, inplace=True)
+                mu, raw = h.float().split(OBS, -1)
+                logvar = max_lv - torch.nn.functional.softplus(max_lv - raw)
+                logvar = min_lv + torch.nn.functional.softplus(logvar - min_lv)
+                delta = (mu + torch.randn_like(mu) * (0.5 * logvar).exp()) * t_sd + t_mu
+                ret = ret + state[..., 8] - 0.1 * a.pow(2).sum(-1)
+                state = state + delta
+            returns = ret.view(k, population, per).mean((0, 2))
+            top = samples[returns.topk(elites).indices]
+            mean = 0.1 * mean + 0.9 * top.mean(0)
+            var = 0.1 * var + 0.9 * top.var(0, unbiased=False)
+    return mean
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--population", type=int, default=500)
+    parser.add_argument("--elites", type=int, default=50)
+    parser.add_argument("--iterations", type=int, default=5)
+    parser.add_argument("--horizon", type=int, default=30)
+    parser.add_argument("--particles", type=int, default=20)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    torch.manual_seed(0)
+    model = EnsembleWorldModel(OBS, ACT, num_members=5, probabilistic=True, propagation="fixed_model", sample_aleatoric=True)
+    model.fit_normalizers(torch.randn(1000, OBS), torch.rand(1000, ACT) * 2 - 1, torch.randn(1000, OBS) * 0.1)
+    env = ImaginedEnv(model, "HalfCheetah")
+    cem = CEMOptimizer(population=args.population, num_elites=args.elites, iterations=args.iterations)
+    obs = torch.randn(OBS)
+    td = TensorDict(observation=obs, batch_size=[])
+    rows, timings = [], {}
+
+    def ours(particles, autocast):
+        planner = MPCPlanner(env, cem, horizon=args.horizon, num_particles=particles, warm_start=False, autocast=autocast)
+        return lambda: planner(td.clone())
+
+    with torch.no_grad():
+        for precision, bf16 in (("fp32", False), ("bf16", True)):
+            model.propagation, model.sample_aleatoric = "fixed_model", True
+            timings[f"ours {precision}"] = median_seconds(ours(args.particles, bf16), args.repeats)
+            timings[f"plain torch {precision}"] = median_seconds(
+                lambda: plain_cem(model, obs, args.population, args.elites, args.iterations, args.horizon, args.particles, bf16),
+                args.repeats,
+            )
+            model.sample_aleatoric = False
+            timings[f"ours, TS-inf without aleatoric sampling (deduplicated) {precision}"] = median_seconds(
+                ours(args.particles, bf16), args.repeats
+            )
+        model.propagation, model.sample_aleatoric, model.autocast = "expectation", False, False
+        timings["ours, 1 particle, ensemble mean, fp32"] = median_seconds(ours(1, False), args.repeats)
+        torchrl_cem = CEMPlanner(
+            env, planning_horizon=args.horizon, optim_steps=args.iterations, num_candidates=args.population,
+            top_k=args.elites,
+        )
+        timings["TorchRL CEMPlanner, 1 particle, ensemble mean, fp32"] = median_seconds(
+            lambda: torchrl_cem(env.reset(TensorDict(observation=obs[None], batch_size=[1]))), args.repeats
+        )
+    ref = {"fp32": timings["plain torch fp32"], "bf16": timings["plain torch bf16"]}
+    for name, t in timings.items():
+        base = ref["bf16"] if "bf16" in name else ref["fp32"]
+        if "1 particle" in name:
+            base = timings["ours, 1 particle, ensemble mean, fp32"]
+        rows.append([name, f"{t:.3f}", f"{t / base:.2f}"])
+    print(
+        f"population {args.population}, {args.elites} elites, {args.iterations} iterations, horizon {args.horizon}, "
+        f"{args.particles} particles, 5 x 4x200 PE; {torch.get_num_threads()} threads, median of {args.repeats}\n"
+    )
+    print(markdown_table(["planner", "s per call", "x reference (plain torch, or ours for the 1-particle rows)"], rows))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,69 @@
+"""Run bookkeeping: episode accounting, results file, checkpoints, log truncation, bad settings."""
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_mbrl.record import Run, RunResults
+
+
+def _batch(rewards, dones):
+    r = torch.tensor(rewards, dtype=torch.float32)
+    td = TensorDict(batch_size=r.shape)
+    td["next", "reward"] = r.unsqueeze(-1)
+    td["next", "done"] = torch.tensor(dones).unsqueeze(-1)
+    return td
+
+
+def _run(tmp_path, **kw):
+    kw.setdefault("logger", "csv")
+    return Run(tmp_path / "run", algorithm="x", env="Pendulum", seed=0, total_steps=100, progress=False, **kw)
+
+
+def test_episodes_are_closed_across_batches_and_envs(tmp_path):
+    run = _run(tmp_path)
+    run.record(_batch([1, 2, 3], [False, False, True]))
+    run.record(_batch([4, 5], [False, True]))
+    assert run.results.episode_returns == [6.0, 9.0] and run.results.episode_steps == [3, 5]
+    assert run.results.episode_lengths == [3, 2]
+    # two envs side by side: (envs, time)
+    run.record(_batch([[1, 1], [2, 2]], [[False, True], [True, False]]))
+    assert run.results.episode_returns[-2:] == [2.0, 2.0]  # env 1 ends at t=0 (step 5 + 2), env 0 at t=1
+    assert run.results.episode_steps[-2:] == [7, 9]
+    assert RunResults.load(tmp_path / "run" / "results.json").episode_returns == run.results.episode_returns
+
+
+def test_restore_truncates_the_logs_and_the_episodes(tmp_path):
+    run = _run(tmp_path)
+    weights = torch.nn.Linear(2, 2)
+    run.record(_batch([1, 1], [False, True]))
+    run.checkpoint({"net": weights})
+    run.record(_batch([5, 5], [False, True]))  # lost: written after the checkpoint
+    with torch.no_grad():
+        weights.weight.add_(1.0)
+    resumed = _run(tmp_path, resume=True)
+    restored = torch.nn.Linear(2, 2)
+    assert resumed.restore({"net": restored})
+    assert resumed.env_steps == 2 and resumed.results.episode_returns == [2.0]
+    torch.testing.assert_close(restored.weight, weights.weight - 1.0)
+    lines = (tmp_path / "run" / "logs" / "scalars" / "train" / "episode_return.csv").read_text().splitlines()
+    assert lines == ["2,2.0"]
+
+
+def test_failures_are_recorded(tmp_path):
+    run = _run(tmp_path)
+    with pytest.raises(RuntimeError), run:
+        raise RuntimeError("diverged")
+    saved = RunResults.load(tmp_path / "run" / "results.json")
+    assert saved.status == "failed" and "diverged" in saved.error
+
+
+def test_bad_settings(tmp_path):
+    with pytest.raises(ValueError, match="unknown logger 'tensorboard9'"):
+        _run(tmp_path, logger="tensorboard9")
+    with pytest.raises(KeyError, match="total_steps"):
+        Run.from_config({"env": "Pendulum", "seed": 0, "run_dir": str(tmp_path)}, algorithm="x")
+    with pytest.raises(ValueError, match="not a torchrl_mbrl.results"):
+        (tmp_path / "bad.json").write_text('{"format": "other"}')
+        RunResults.load(tmp_path / "bad.json")
