@@ -22,6 +22,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import InitTracker, TransformedEnv
 
 from torchrl_mbrl.envs import GroundTruthDynamics, ImaginedEnv, env_spec, make_env
+from torchrl_mbrl.envs.mujoco_sim import MujocoSimulator
 from torchrl_mbrl.modules import EnsembleWorldModel
 from torchrl_mbrl.planners import CEMOptimizer, MPCPlanner, RandomShootingOptimizer
 from torchrl_mbrl.record import Run, RunResults
@@ -87,10 +88,10 @@ def train(cfg: DictConfig, algorithm: str) -> RunResults:
             logger=run.logger, seed=cfg.seed,
         )
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
-    elif cfg.env not in ("Pendulum", "Acrobot", "CartPole", "MountainCar") and cfg.device != "cpu":
-        raise ValueError("the MuJoCo ground-truth model runs on the CPU: use device=cpu")
     else:
         model = GroundTruthDynamics(cfg.env)
+        if isinstance(model.simulator, MujocoSimulator) and device.type != "cpu":
+            raise ValueError("the MuJoCo ground-truth model runs on the CPU: use device=cpu")
     planner = make_planner(cfg, model)
     collector = Collector(
         env, planner, frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device,

@@ -27,7 +27,8 @@ class MPCPlanner(TensorDictModuleBase):
     Particles whose predictions are deterministic given their ensemble member (``"fixed_model"`` without
     aleatoric sampling, or any deterministic model) repeat each other: the planner then evaluates each
     distinct (candidate, member) pair once and weights it by its particle count, which gives the same
-    averaged return at a fraction of the cost.
+    averaged return at a fraction of the cost (for TS-inf when the particle count is below or a multiple
+    of the number of elites, so every candidate's particles meet the same members).
 
     Args:
         env: the imagined env (learned or ground-truth model).
@@ -101,14 +102,17 @@ class MPCPlanner(TensorDictModuleBase):
             return None
         if not hasattr(model, "assign_members"):  # deterministic simulator: every particle is the same
             return 1, torch.ones(1)
-        if model.propagation in ("expectation",) or (model.propagation == "fixed_model" and not model.sample_aleatoric):
-            if model.propagation == "expectation" and model.sample_aleatoric:
-                return None
-            distinct = 1 if model.propagation == "expectation" else min(self.num_particles, model.elites.numel())
-            # particle p follows member p mod E (assign_members): count the particles of each distinct one
-            counts = torch.bincount(torch.arange(self.num_particles) % distinct, minlength=distinct).float()
-            return distinct, counts / counts.sum()
-        return None
+        if model.sample_aleatoric or model.propagation not in ("expectation", "fixed_model"):
+            return None
+        if model.propagation == "expectation":
+            return 1, torch.ones(1)
+        # fixed_model: the flattened row r follows member r mod E (assign_members), so every candidate's
+        # particles hit the same members only when P < E or E divides P
+        members = model.elites.numel()
+        if self.num_particles > members and self.num_particles % members:
+            return None
+        distinct = min(self.num_particles, members)
+        return distinct, torch.full((distinct,), 1.0 / distinct)
 
     def _returns(self, observation: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
         """``(*B, D)``, ``(*B, N, H, A) -> (*B, N)`` mean imagined return over particles."""

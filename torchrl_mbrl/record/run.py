@@ -174,17 +174,24 @@ class Run:
             self._carry_length = torch.zeros(n_envs, dtype=torch.long)
         finished = []
         reward, done = reward.double().cpu(), done.cpu()
+        running = reward.cumsum(1)  # (envs, time): episode returns are differences of running sums
         start = self.env_steps
-        for t in range(horizon):  # Python over time only, for the few episode ends; sums are vectorised
-            self._carry_return += reward[:, t]
-            self._carry_length += 1
-            for e in done[:, t].nonzero().flatten().tolist():
-                step = start + (t + 1) * n_envs
-                finished.append(float(self._carry_return[e]))
-                self.results.add_episode(step, finished[-1], int(self._carry_length[e]))
-                self.log({"train/episode_return": finished[-1], "train/episode_length": int(self._carry_length[e])}, step)
-                self._carry_return[e] = 0.0
-                self._carry_length[e] = 0
+        last_end = torch.full((n_envs,), -1)
+        ends = done.nonzero().tolist()
+        for e, t in sorted(ends, key=lambda et: (et[1], et[0])):  # in env-step order: by time, then env
+            prev = int(last_end[e])
+            episode_return = float(self._carry_return[e] + running[e, t] - (running[e, prev] if prev >= 0 else 0.0))
+            length = int(self._carry_length[e]) + t - prev
+            step = start + (t + 1) * n_envs
+            finished.append(episode_return)
+            self.results.add_episode(step, episode_return, length)
+            self.log({"train/episode_return": episode_return, "train/episode_length": length}, step)
+            self._carry_return[e], self._carry_length[e] = 0.0, 0
+            last_end[e] = t
+        # the episodes still running carry their partial sums into the next batch
+        tail = running[:, -1] - torch.where(last_end >= 0, running.gather(1, last_end.clamp_min(0)[:, None])[:, 0], 0.0)
+        self._carry_return += tail
+        self._carry_length += horizon - 1 - last_end
         self.results.env_steps = start + n_envs * horizon
         self._update_progress(n_envs * horizon)
         if finished:
