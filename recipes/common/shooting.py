@@ -69,7 +69,8 @@ def train(cfg: DictConfig, algorithm: str) -> RunResults:
 
     # the real env; InitTracker marks episode starts so the planner drops its warm start there
     env = TransformedEnv(
-        make_env(cfg.env, seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device),
+        make_env(cfg.env, seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device,
+                 termination_grace=cfg.termination_grace),
         InitTracker(),
     )
 
@@ -94,7 +95,7 @@ def train(cfg: DictConfig, algorithm: str) -> RunResults:
             raise ValueError("the MuJoCo ground-truth model runs on the CPU: use device=cpu")
     planner = make_planner(cfg, model)
     collector = Collector(
-        env, planner, frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device,
+        env, run.time_actions(planner), frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device,
         init_random_frames=cfg.init_random_steps if learned else 0,
     )
     state = {"env": env, "planner": planner}

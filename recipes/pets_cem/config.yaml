@@ -42,6 +42,7 @@ frames_per_batch: 1000
 # termination handling in imagination: ignore | mask | penalty (the paper's appendix schemes)
 termination: ignore
 termination_penalty: 1.0
+termination_grace: 0        # env steps an -ET episode goes on past its termination (the paper's scheme E)
 
 # run bookkeeping (torchrl_mbrl.record.Run)
 run_dir: runs/pets_cem/${env}/seed${seed}

@@ -58,7 +58,7 @@ def train(cfg: DictConfig) -> RunResults:
                 optim.step()
         return {"train/loss_objective": out["loss_objective"], "train/loss_critic": out["loss_critic"]}
 
-    collector = Collector(env, actor, frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device)
+    collector = Collector(env, run.time_actions(actor), frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device)
     state = {"actor": actor, "critic": critic, "optim": optim, "env": env}
     if run.restore(state):
         collector.reset()

@@ -56,7 +56,7 @@ def train(cfg: DictConfig) -> RunResults:
 
     # the collector resets its env on creation: restore after, then reset, so a resumed run continues exactly
     collector = Collector(
-        env, actor, frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device,
+        env, run.time_actions(actor), frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device,
         init_random_frames=cfg.init_random_steps,
     )
     state = {"actor": actor, "loss": loss, "optim_actor": optim_actor, "optim_critic": optim_critic,

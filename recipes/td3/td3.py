@@ -69,7 +69,7 @@ def train(cfg: DictConfig) -> RunResults:
         return metrics
 
     collector = Collector(
-        env, explore, frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device,
+        env, run.time_actions(explore), frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device,
         init_random_frames=cfg.init_random_steps,
     )
     state = {"actor": actor, "loss": loss, "optim_actor": optim_actor, "optim_critic": optim_critic,

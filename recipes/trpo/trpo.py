@@ -60,7 +60,7 @@ def train(cfg: DictConfig) -> RunResults:
         return {"train/kl": stats["kl"], "train/surrogate_improvement": stats["improvement"],
                 "train/step_fraction": stats["step_fraction"], "train/loss_critic": critic_loss}
 
-    collector = Collector(env, actor, frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device)
+    collector = Collector(env, run.time_actions(actor), frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device)
     state = {"actor": actor, "critic": critic, "optim_critic": optim_critic, "env": env}
     if run.restore(state):
         collector.reset()

@@ -93,6 +93,19 @@ def test_et_envs_terminate_on_their_rule(name):
     assert env_spec(name).termination(last, torch)
 
 
+def test_termination_grace_runs_past_the_boundary():
+    """Scheme E: the episode goes on ``termination_grace`` steps after the rule first fires."""
+    plain = random_rollout(make_env("Hopper-ET", seed=5), 1000)
+    graced = random_rollout(make_env("Hopper-ET", seed=5, termination_grace=7), 1000)
+    assert graced.shape[0] == plain.shape[0] + 7
+    torch.testing.assert_close(graced["next", "observation"][: plain.shape[0]], plain["next", "observation"])
+    assert graced["next", "terminated"][-1].item() and not graced["next", "done"][:-1].any()
+    with pytest.raises(ValueError, match="termination_grace needs an early-terminating env"):
+        make_env("Hopper", termination_grace=7)
+    with pytest.raises(ValueError, match="termination_grace must be an integer >= 0, got -1"):
+        make_env("Hopper-ET", termination_grace=-1)
+
+
 def test_ant_et_rule_on_crafted_observations():
     term = suite.termination_module("Ant-ET")
     obs = torch.zeros(3, 27)

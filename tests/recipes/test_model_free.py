@@ -25,6 +25,10 @@ def test_smoke(run_recipe, tmp_path, algo):
     assert saved.algorithm == algo and saved.config["env"] == "Pendulum" and "torch" in saved.versions
     assert (tmp_path / algo / "logs" / "scalars" / "train" / "episode_return.csv").read_text().startswith("200,")
     assert (tmp_path / algo / "checkpoint.pt").exists()
+    # the policy's calls after the random-action phase are timed (the real-time test of the harness)
+    random_steps = 200 if algo in ("sac", "td3") else 0
+    assert 400 - random_steps <= saved.metrics["action_selections"] <= 401 - random_steps
+    assert 0 < saved.metrics["action_selection_s"] < 1
 
 
 def test_unknown_config_key_is_rejected(recipe_config):

@@ -63,6 +63,8 @@ def test_resume_gives_the_same_actions_and_logs(run_recipe, tmp_path, monkeypatc
             run_recipe("pets_cem", *common, run_dir=tmp_path / "killed")
     resumed = run_recipe("pets_cem", *common, "resume=true", run_dir=tmp_path / "killed")
     assert resumed.episode_returns == straight.episode_returns
+    # action timing adds up across the resume (the steps 400-600 of the killed run are redone, not double counted)
+    assert abs(resumed.metrics["action_selections"] - straight.metrics["action_selections"]) <= 1
     a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)["objects"]
     b = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)["objects"]
     assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])

@@ -51,6 +51,32 @@ def test_restore_truncates_the_logs_and_the_episodes(tmp_path):
     assert lines == ["2,2.0"]
 
 
+def test_action_timing_is_reported_and_survives_a_resume(tmp_path):
+    from tensordict.nn import TensorDictModule
+
+    def policy():
+        return TensorDictModule(torch.nn.Linear(3, 1), in_keys=["observation"], out_keys=["action"])
+
+    run = _run(tmp_path)
+    timed = run.time_actions(policy())
+    assert timed.in_keys == ["observation"] and timed.out_keys == ["action"]
+    for _ in range(4):
+        assert timed(TensorDict(observation=torch.ones(3)))["action"].shape == (1,)
+    run.record(_batch([1, 1], [False, True]))
+    run.checkpoint({})
+    saved = RunResults.load(tmp_path / "run" / "results.json").metrics
+    assert saved["action_selections"] == 4 and saved["action_selection_s"] == pytest.approx(
+        saved["action_selection_total_s"] / 4)
+    timed(TensorDict(observation=torch.ones(3)))  # after the checkpoint: lost with the resume
+    resumed = _run(tmp_path, resume=True)
+    resumed.restore({})
+    again = resumed.time_actions(policy())
+    for _ in range(2):
+        again(TensorDict(observation=torch.ones(3)))
+    resumed.save_results()
+    assert resumed.results.metrics["action_selections"] == 6
+
+
 def test_failures_are_recorded(tmp_path):
     run = _run(tmp_path)
     with pytest.raises(RuntimeError), run:

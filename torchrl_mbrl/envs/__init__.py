@@ -62,7 +62,8 @@ def make_env(
         action_noise: sigma_a, noise added to the action before the simulator and the control cost.
         noise_distribution: ``"uniform"`` (U(-sigma, sigma), MBBL's) or ``"gaussian"`` (N(0, sigma^2)).
         device: where the returned tensors live.
-        **options: ``horizon`` (transitions per episode) or ``num_threads``.
+        **options: ``horizon`` (transitions per episode), ``num_threads`` or ``termination_grace`` (see
+            :class:`MBBLEnv`).
 
     Returns:
         an :class:`MBBLEnv`, wrapped in a ``TransformedEnv`` with the noise transforms if any noise is set.

@@ -26,6 +26,8 @@ class MBBLEnv(EnvBase):
         device: where the returned tensors live (the simulation runs on the CPU).
         horizon: transitions per episode, default the environment's.
         num_threads: threads of the MuJoCo ground-truth model built from this env's simulator.
+        termination_grace: steps an -ET episode goes on after its termination rule first fires (the
+            paper's scheme E, which lets the agent see the dynamics past the boundary); 0 ends it there.
 
     Examples:
         >>> env = MBBLEnv("CartPole", seed=0)
@@ -41,12 +43,19 @@ class MBBLEnv(EnvBase):
         device: torch.device | str = "cpu",
         horizon: int | None = None,
         num_threads: int | None = None,
+        termination_grace: int = 0,
     ):
         definition = env_spec(name)
         if horizon is not None and (not isinstance(horizon, (int, np.integer)) or horizon < 1):
             raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+        if not isinstance(termination_grace, (int, np.integer)) or termination_grace < 0:
+            raise ValueError(f"termination_grace must be an integer >= 0, got {termination_grace!r}")
+        if termination_grace and definition.termination is None:
+            raise ValueError(f"termination_grace needs an early-terminating env (an -ET variant); {name} never terminates")
         super().__init__(device=device, batch_size=torch.Size([]))
         self.definition = definition
+        self.termination_grace = int(termination_grace)
+        self._terminated_at: int | None = None  # the step at which the termination rule first fired
         self.horizon = int(horizon or definition.horizon)
         self.simulator = definition.make_simulator(num_threads=num_threads)
         self._obs_dim, self._act_dim = definition.observation_dim, definition.action_dim
@@ -72,6 +81,7 @@ class MBBLEnv(EnvBase):
         self._rng_before_reset = self._rng.bit_generator.state
         obs = self.simulator.reset(self._rng)
         self._t = 0
+        self._terminated_at = None
         observation = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
         return self._output({"observation": observation, **self._flags(False, False)})
 
@@ -85,8 +95,10 @@ class MBBLEnv(EnvBase):
         reward = d.reward(start, act, np)
         obs = self.simulator.step(act).astype(np.float32)
         # judged on the float32 observation the agent (and the termination module) sees
-        terminated = bool(d.termination(obs, np)) if d.termination is not None else False
         self._t += 1
+        if self._terminated_at is None and d.termination is not None and bool(d.termination(obs, np)):
+            self._terminated_at = self._t
+        terminated = self._terminated_at is not None and self._t - self._terminated_at >= self.termination_grace
         return self._output(
             {
                 "observation": torch.as_tensor(obs, device=self.device),

@@ -40,7 +40,8 @@ class RunResults:
     """One run: its identity, configuration, and the return of every finished training episode.
 
     ``episode_steps[i]`` is the number of env steps taken when episode ``i`` ended; ``status`` is
-    ``"running"`` until the run completes (``"finished"``) or dies (``"failed"``, with ``error``).
+    ``"running"`` until the run completes (``"finished"``) or dies (``"failed"``, with ``error``). ``metrics``
+    holds run-level statistics, e.g. ``action_selection_s`` (mean seconds per action of the policy).
 
     Examples:
         >>> r = RunResults("sac", "Pendulum", 0, episode_steps=[200, 400, 600], episode_returns=[-10.0, 50.0, 150.0])
@@ -61,6 +62,7 @@ class RunResults:
     status: str = "running"
     error: str | None = None
     versions: dict = field(default_factory=dict)
+    metrics: dict = field(default_factory=dict)
     format: str = RESULTS_FORMAT
 
     def add_episode(self, step: int, episode_return: float, length: int) -> None:

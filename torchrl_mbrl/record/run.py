@@ -19,6 +19,7 @@ from tqdm.auto import tqdm
 from torchrl_mbrl.envs import env_state_dict, load_env_state_dict
 
 from torchrl_mbrl.record.results import RunResults, library_versions
+from torchrl_mbrl.record.timing import ActionTimer
 
 __all__ = ["LOGGERS", "Run"]
 
@@ -116,6 +117,8 @@ class Run:
         self._progress = None
         self._show_progress = progress
         self._last_log = time.perf_counter()
+        self._action_timer: ActionTimer | None = None
+        self._timed_before = (0.0, 0)  # action-selection seconds and calls up to the restored checkpoint
 
     @classmethod
     def from_config(cls, config: dict, *, algorithm: str) -> Run:
@@ -212,8 +215,19 @@ class Run:
             log.info("step %d/%d  last return %.1f  %.0f steps/s", self.env_steps, self.results.total_steps, last, fps)
             self._last_log = time.perf_counter()
 
+    def time_actions(self, policy):
+        """Wrap the collector's policy in an :class:`ActionTimer`; the results file then reports its mean
+        seconds per action (``metrics["action_selection_s"]``), across resumes."""
+        self._action_timer = ActionTimer(policy)
+        return self._action_timer
+
     def save_results(self) -> None:
         self.results.wall_clock_s = self._elapsed + time.perf_counter() - self._started
+        if self._action_timer is not None:
+            seconds = self._timed_before[0] + self._action_timer.seconds
+            calls = self._timed_before[1] + self._action_timer.calls
+            self.results.metrics.update(action_selection_total_s=seconds, action_selections=calls,
+                                        action_selection_s=seconds / calls if calls else None)
         self.results.save(self.results_path)
 
     # ---- checkpoints --------------------------------------------------------------------------------------
@@ -256,6 +270,8 @@ class Run:
                 state[name] = saved
         _set_rng_state(payload["rng"])
         self.results = payload["results"]
+        metrics = self.results.metrics
+        self._timed_before = (metrics.get("action_selection_total_s", 0.0), metrics.get("action_selections", 0))
         self._carry_return, self._carry_length = payload["carry"]
         if self._carry_length is not None and bool((self._carry_length > 0).any()):
             log.warning("the checkpoint fell inside an episode: the resumed run starts a new one")

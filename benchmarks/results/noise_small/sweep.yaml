@@ -1,0 +1,42 @@
+name: noise_small
+algos:
+- gt_cem
+- gt_rs
+envs:
+- Pendulum
+- CartPole
+seeds: 2
+total_steps:
+  gt_cem: 400
+  gt_rs: 400
+obs_noise:
+- 0.1
+- 0.01
+action_noise:
+- 0.1
+- 0.03
+noise_mode: one_at_a_time
+schemes: []
+grid: {}
+overrides:
+  gt_cem:
+    population: 100
+    num_elites: 10
+    cem_iterations: 3
+    frames_per_batch: 200
+  gt_rs:
+    population: 500
+    frames_per_batch: 200
+out: benchmarks/results
+launcher: local
+jobs: 2
+threads: 1
+address: null
+slurm: {}
+retry_failed: true
+logger: csv
+wandb_project: torchrl_mbrl
+wandb_mode: offline
+window: 5000
+recipes_dir: /work/main/recipes
+dry_run: false

@@ -1,0 +1,69 @@
+"""The paper's metrics on synthetic results, against values computed by hand."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from torchrl_mbrl.bench import final_performance, learning_curve, mean_std, real_time
+from torchrl_mbrl.record import RunResults
+
+
+def synthetic(total_steps: int, episode_len: int, returns: list[float], **kwargs) -> RunResults:
+    steps = [episode_len * (i + 1) for i in range(len(returns))]
+    return RunResults("algo", "Pendulum", 0, total_steps=total_steps, env_steps=steps[-1], episode_steps=steps,
+                      episode_returns=returns, episode_lengths=[episode_len] * len(returns), **kwargs)
+
+
+def test_final_performance_is_the_mean_over_the_last_5000_steps():
+    # 200k steps of 1000-step episodes returning their index: the last 5000 steps hold episodes 195..199
+    result = synthetic(200_000, 1000, [float(i) for i in range(200)])
+    assert final_performance(result) == pytest.approx((195 + 196 + 197 + 198 + 199) / 5)
+    # 200-step episodes: 25 episodes end in (195000, 200000]
+    result = synthetic(200_000, 200, [float(i) for i in range(1000)])
+    assert final_performance(result) == pytest.approx(np.mean(np.arange(975, 1000)))
+
+
+def test_a_window_boundary_episode_counts_only_if_it_ends_inside():
+    # episodes end at 3000, 6000, 9000, 12000: the 5000-step window (7000, 12000] holds the last two
+    result = synthetic(12_000, 3000, [1.0, 2.0, 3.0, 10.0])
+    assert final_performance(result) == pytest.approx(6.5)
+
+
+def test_short_runs_use_their_last_half():
+    result = synthetic(1000, 100, [float(i) for i in range(10)])  # window 500: episodes 5..9
+    assert final_performance(result) == pytest.approx(7.0)
+    assert math.isnan(final_performance(RunResults("a", "Pendulum", 0, total_steps=10)))
+
+
+def test_mean_std_over_seeds_ignores_nan_runs():
+    assert mean_std([1.0, 3.0, float("nan")]) == (2.0, 1.0, 2)
+    mean, std, n = mean_std([])
+    assert math.isnan(mean) and math.isnan(std) and n == 0
+
+
+def test_learning_curve_is_a_sliding_window_of_five_iterations():
+    # 100-step episodes, 200-step iterations: iteration k ends episodes 2k and 2k+1 (returns 0..19)
+    result = synthetic(2000, 100, [float(i) for i in range(20)], config={"frames_per_batch": 200})
+    steps, values = learning_curve(result)
+    assert steps.tolist() == list(range(200, 2001, 200))
+    # at step 200k' the window holds the episodes ending in the last 5 iterations: (200k'-1000, 200k']
+    expected = [np.mean(np.arange(max(0, 2 * (k - 4)), 2 * (k + 1))) for k in range(10)]
+    np.testing.assert_allclose(values, expected)
+
+
+def test_learning_curve_holds_its_value_through_iterations_without_episodes():
+    result = synthetic(1000, 1000, [5.0], config={"frames_per_batch": 100})
+    result.env_steps = 1500
+    steps, values = learning_curve(result, smoothing=1)
+    assert steps.tolist() == [1000, 1100, 1200, 1300, 1400, 1500] and values.tolist() == [5.0] * 6
+    with pytest.raises(ValueError, match="iteration_steps >= 1"):
+        learning_curve(result, iteration_steps=0)
+
+
+def test_real_time_compares_seconds_per_action_with_the_env_step():
+    fast = synthetic(200, 200, [1.0], metrics={"action_selection_s": 0.01})  # Pendulum dt = 0.05 s
+    slow = synthetic(200, 200, [1.0], metrics={"action_selection_s": 0.2})
+    assert real_time(fast) is True and real_time(slow) is False
+    assert real_time(synthetic(200, 200, [1.0])) is None

@@ -1,0 +1,127 @@
+"""``bench report`` on synthetic results: every table's numbers, the paper's beside them, curves and failures."""
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from torchrl_mbrl.bench import expand_grid, load_sweep_config, paper_results, write_report
+from torchrl_mbrl.bench.__main__ import main
+from torchrl_mbrl.record import RunResults
+
+
+def fake_run(job, final_return: float, *, episode_len: int = 200, seconds_per_action: float = 0.01) -> None:
+    """A finished run of ``job``: 20 episodes climbing linearly to ``final_return``."""
+    n = job.total_steps // episode_len
+    returns = np.linspace(final_return - 100, final_return, n).tolist()
+    result = RunResults(job.algo, job.env, job.seed, config={"frames_per_batch": 1000}, total_steps=job.total_steps,
+                        env_steps=job.total_steps, episode_steps=[episode_len * (i + 1) for i in range(n)],
+                        episode_returns=returns, episode_lengths=[episode_len] * n, wall_clock_s=360.0 * (job.seed + 1),
+                        status="finished", metrics={"action_selection_s": seconds_per_action})
+    result.save(f"{job.run_dir}/results.json")
+    with open(f"{job.run_dir}/job.json", "w") as f:
+        json.dump({"job": job.to_dict(), "status": "finished", "attempts": 1}, f)
+
+
+def last_window_mean(final_return: float, total_steps: int = 4000, episode_len: int = 200) -> float:
+    returns = np.linspace(final_return - 100, final_return, total_steps // episode_len)
+    return float(returns[-(min(5000, total_steps // 2) // episode_len):].mean())
+
+
+@pytest.fixture
+def sweep_dir(tmp_path):
+    out = f"out={tmp_path}"
+    base = load_sweep_config([out, "name=s", "algos=[pets_cem,sac]", "envs=[Pendulum,CartPole]", "seeds=2",
+                              "total_steps=4000"])
+    for job in expand_grid(base):
+        final = {"pets_cem": 150.0, "sac": 100.0}[job.algo] + 10 * job.seed
+        fake_run(job, final, seconds_per_action=0.5 if job.algo == "pets_cem" else 0.001)
+    noisy = load_sweep_config([out, "name=s", "algos=[sac]", "envs=[Pendulum]", "seeds=2", "total_steps=4000",
+                               "obs_noise=[0.1]"])
+    for job in expand_grid(noisy)[2:]:
+        fake_run(job, 50.0)
+    grid = load_sweep_config([out, "name=s", "algos=[pets_cem]", "envs=[CartPole]", "seeds=1", "total_steps=4000",
+                              "grid.horizon=[10,20]", "grid.population=[100,500]"])
+    for job in expand_grid(grid):
+        fake_run(job, job.settings["horizon"] + job.settings["population"])
+    schemes = load_sweep_config([out, "name=s", "algos=[pets_cem]", "envs=[Hopper]", "seeds=1", "total_steps=4000",
+                                 "schemes=[A,B]"])
+    jobs = expand_grid(schemes)
+    fake_run(jobs[0], 300.0, episode_len=1000)
+    (tmp_path / "s" / jobs[1].key).mkdir(parents=True)
+    with open(f"{jobs[1].run_dir}/job.json", "w") as f:  # a failed run
+        json.dump({"job": jobs[1].to_dict(), "status": "failed", "error": "Traceback...\nValueError: boom",
+                   "returncode": 1}, f)
+    return tmp_path / "s"
+
+
+def read_csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_table1_has_ours_and_the_papers(sweep_dir):
+    out = write_report(sweep_dir)
+    rows = {(r["algorithm"], r["env"]): r for r in read_csv(out / "table1.csv")}
+    assert set(rows) == {("pets_cem", "Pendulum"), ("pets_cem", "CartPole"), ("sac", "Pendulum"), ("sac", "CartPole")}
+    ours = [last_window_mean(150.0), last_window_mean(160.0)]
+    row = rows[("pets_cem", "Pendulum")]
+    assert float(row["mean"]) == pytest.approx(np.mean(ours)) and float(row["std"]) == pytest.approx(np.std(ours))
+    assert (row["seeds"], row["total_steps"], row["paper_mean"], row["paper_std"]) == ("2", "4,000", "167.4", "53.0")
+    text = (out / "table1.md").read_text()
+    assert "| PETS-CEM (4,000 steps) |" in text and f"{np.mean(ours):.1f} ± {np.std(ours):.1f} (167.4 ± 53.0)" in text
+    # the paper's layout: the block of the six small envs, the paper's value alone where we have no run
+    assert "| algorithm | Pendulum | InvertedPendulum | Acrobot | CartPole | MountainCar | Reacher |" in text
+    assert "|  (12.5 ± 29.0) |" in text and "HalfCheetah" not in text
+
+
+def test_noise_hyperparameter_termination_and_wall_clock_tables(sweep_dir):
+    out = write_report(sweep_dir)
+    noise = (out / "noise.md").read_text()
+    assert "### Pendulum" in noise and "| algorithm | clean | obs_noise=0.1 |" in noise
+    assert f"{last_window_mean(50.0):.1f} ± 0.0 (169.3 ± 5.6)" in noise  # the paper's noisy-Pendulum SAC
+    grid = (out / "hyperparameters.md").read_text()
+    assert "| horizon \\ population | 100 | 500 |" in grid
+    assert f"| horizon=20 | {last_window_mean(120.0):.1f} ± 0.0 | {last_window_mean(520.0):.1f} ± 0.0 |" in grid
+    assert len(read_csv(out / "hyperparameters.csv")) == 4
+    term = read_csv(out / "termination.csv")
+    assert [(r["env"], r["scheme"], r["paper_mean"]) for r in term] == [("Hopper", "A", "1125.0")]
+    wall = (out / "wall_clock.md").read_text()
+    # pets_cem: 0.5 s per action vs Pendulum/CartPole dt of 0.05/0.02 s: not real-time; sac is
+    assert "| PETS-CEM | 0.15 h, 500.00 ms/act ✗ | 0.15 h, 500.00 ms/act ✗ | no (no) |" in wall
+    assert "| SAC | 0.15 h, 1.00 ms/act ✓ | 0.15 h, 1.00 ms/act ✓ | yes (yes) |" in wall
+
+
+def test_curves_per_seed_csv_and_png(sweep_dir):
+    out = write_report(sweep_dir)
+    rows = read_csv(out / "curves" / "sac" / "Pendulum" / "base.csv")
+    assert list(rows[0]) == ["step", "return", "seed"]
+    assert {r["seed"] for r in rows} == {"0", "1"} and [r["step"] for r in rows[:4]] == ["1000", "2000", "3000", "4000"]
+    assert (out / "curves" / "Pendulum.png").stat().st_size > 10_000
+    assert (out / "curves" / "CartPole.png").exists()
+    assert (out / "curves" / "sac_Pendulum_variants.png").exists()  # clean vs obs_noise=0.1
+    assert (out / "curves" / "pets_cem" / "Hopper" / "scheme=A.csv").exists()
+
+
+def test_report_lists_failed_runs_and_the_cli_writes_it(sweep_dir, tmp_path, capsys):
+    assert main(["report", f"dir={sweep_dir}", f"to={tmp_path / 'r'}"]) == 0
+    report = (tmp_path / "r" / "report.md").read_text()
+    assert "1 failed" in report and "ValueError: boom" in report
+    assert "![Pendulum](curves/Pendulum.png)" in report
+    with pytest.raises(ValueError, match="unknown report setting.*folder"):
+        main(["report", f"folder={sweep_dir}"])
+    with pytest.raises(FileNotFoundError, match="no sweep folder"):
+        write_report(tmp_path / "missing")
+
+
+def test_paper_data_is_the_papers_table():
+    paper = paper_results()
+    assert len(paper["table1"]) == 18 and all(len(envs) == 18 for envs in paper["table1"].values())
+    assert paper["table1"]["gt_cem"]["HalfCheetah"] == [14777.2, 13964.2]
+    assert paper["table1"]["sac"]["Humanoid-ET"] == [1794.4, 458.3]
+    assert paper["table1"]["pilco"]["Ant-ET"] is None  # N. A. in the paper
+    assert paper["wall_clock_hours"]["pets_cem"]["HalfCheetah"] == 15.3 and paper["real_time"]["rs"] is False
+    assert paper["noise"]["td3"]["HalfCheetah"]["action_noise=0.03"] == [3941.8, 61.3]
+    assert paper["termination"]["pets_cem"]["Walker2D"]["C"] == [290.6, 113.4]

@@ -1,0 +1,141 @@
+"""Sweeps end to end on a tiny recipe (GT-RS on Pendulum, a small population): skipping, resuming after a kill,
+recording failures, and the Ray and submitit launchers."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from torchrl_mbrl.bench import job_status, load_sweep_config, run_sweep
+from torchrl_mbrl.record import RunResults
+
+TINY = ["algos=[gt_rs]", "envs=[Pendulum]", "total_steps=600",
+        "overrides.gt_rs={population: 20, horizon: 5, frames_per_batch: 200, checkpoint_every: 200}"]
+
+
+def tiny_sweep(tmp_path, *extra: str):
+    return load_sweep_config([f"out={tmp_path}", "name=tiny", *TINY, *extra])
+
+
+def results_of(sweep_dir: Path) -> dict[str, RunResults]:
+    return {str(p.parent.relative_to(sweep_dir)): RunResults.load(p) for p in sorted(sweep_dir.rglob("results.json"))}
+
+
+def assert_complete(results: dict[str, RunResults], seeds: int) -> None:
+    assert sorted(results) == [f"gt_rs/Pendulum/base/seed{s}" for s in range(seeds)]
+    for result in results.values():
+        assert result.status == "finished" and result.env_steps == 600
+        assert result.episode_steps == [200, 400, 600], "an episode lost or counted twice"
+
+
+def test_sweep_runs_skips_finished_and_records_failures(tmp_path):
+    summary = run_sweep(tiny_sweep(tmp_path, "seeds=2", "jobs=2"))
+    assert sorted(summary.finished) == ["gt_rs/Pendulum/base/seed0", "gt_rs/Pendulum/base/seed1"] and not summary.failed
+    before = results_of(tmp_path / "tiny")
+    assert_complete(before, 2)
+    again = run_sweep(tiny_sweep(tmp_path, "seeds=3", "jobs=2"))  # one more seed: only it runs
+    assert again.finished == ["gt_rs/Pendulum/base/seed2"] and len(again.skipped) == 2
+    after = results_of(tmp_path / "tiny")
+    assert_complete(after, 3)
+    assert all(after[k].wall_clock_s == before[k].wall_clock_s for k in before), "finished runs were rerun"
+
+    # a run that crashes is recorded with its error and exit status; the sweep goes on
+    broken = load_sweep_config([f"out={tmp_path}", "name=bad", *TINY[:3], "seeds=1", "envs=[Pendulum,CartPole]",
+                                "overrides.gt_rs={population: 20, horizon: 5, frames_per_batch: 200, optimizer: newton}"])
+    summary = run_sweep(broken)
+    assert sorted(summary.failed) == ["gt_rs/CartPole/base/seed0", "gt_rs/Pendulum/base/seed0"]
+    record = json.loads((tmp_path / "bad" / "gt_rs" / "Pendulum" / "base" / "seed0" / "job.json").read_text())
+    assert record["status"] == "failed" and record["returncode"] != 0
+    assert "unknown optimizer 'newton'; valid: cem, random_shooting" in record["error"]
+    assert job_status(record["job"]) == "failed"
+    skipped = run_sweep(load_sweep_config([f"out={tmp_path}", "name=bad", *TINY[:3], "seeds=1", "envs=[Pendulum,CartPole]",
+                                           "overrides.gt_rs={optimizer: newton}", "retry_failed=false"]))
+    assert len(skipped.not_run) == 2 and not skipped.failed
+
+
+def test_sweep_killed_midway_and_restarted_loses_and_duplicates_nothing(tmp_path):
+    args = [f"out={tmp_path}", "name=tiny", *TINY, "seeds=3", "jobs=1"]
+    command = [sys.executable, "-m", "torchrl_mbrl.bench", "run", *args]
+    sweep = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # kill the whole sweep (driver and recipe) once the second run has checkpointed part of its budget
+    second = tmp_path / "tiny" / "gt_rs" / "Pendulum" / "base" / "seed1" / "results.json"
+    deadline = time.monotonic() + 240
+    while not (second.exists() and 0 < RunResults.load(second).env_steps < 600):
+        assert sweep.poll() is None and time.monotonic() < deadline, "the sweep ended before it could be killed"
+        time.sleep(0.05)
+    os.killpg(sweep.pid, signal.SIGKILL)
+    sweep.wait()
+    assert RunResults.load(second).status == "running"
+    assert not (tmp_path / "tiny" / "gt_rs" / "Pendulum" / "base" / "seed2" / "results.json").exists()
+
+    summary = run_sweep(load_sweep_config(args))
+    assert summary.skipped == ["gt_rs/Pendulum/base/seed0"]
+    assert sorted(summary.finished) == ["gt_rs/Pendulum/base/seed1", "gt_rs/Pendulum/base/seed2"]
+    assert_complete(results_of(tmp_path / "tiny"), 3)
+    record = json.loads((second.parent / "job.json").read_text())
+    assert record["attempts"] == 2 and record["status"] == "finished"
+    assert "resumed" in (second.parent / "job.log").read_text(), "the rerun did not resume from the checkpoint"
+
+
+@pytest.mark.parametrize("launcher", ["ray", "slurm"])
+def test_cluster_launchers_run_a_two_job_sweep(tmp_path, launcher):
+    pytest.importorskip({"ray": "ray", "slurm": "submitit"}[launcher])
+    extra = ["launcher=ray", "jobs=2"] if launcher == "ray" else ["launcher=slurm", "slurm={cluster: local, timeout_min: 10}"]
+    summary = run_sweep(tiny_sweep(tmp_path, "seeds=2", *extra))
+    assert sorted(summary.finished) == ["gt_rs/Pendulum/base/seed0", "gt_rs/Pendulum/base/seed1"], summary.failed
+    assert_complete(results_of(tmp_path / "tiny"), 2)
+    if launcher == "slurm":
+        assert list((tmp_path / "tiny" / "submitit").glob("*_result.pkl")), "not run through submitit"
+
+
+def test_ctrl_c_marks_the_run_interrupted_and_a_rerun_resumes_it(tmp_path):
+    args = [f"out={tmp_path}", "name=tiny", *TINY, "seeds=1"]
+    sweep = subprocess.Popen([sys.executable, "-m", "torchrl_mbrl.bench", "run", *args], start_new_session=True,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    results = tmp_path / "tiny" / "gt_rs" / "Pendulum" / "base" / "seed0" / "results.json"
+    deadline = time.monotonic() + 240
+    while not (results.exists() and 0 < RunResults.load(results).env_steps < 600):
+        assert sweep.poll() is None and time.monotonic() < deadline, "the sweep ended before it could be interrupted"
+        time.sleep(0.05)
+    os.killpg(sweep.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
+    assert sweep.wait(timeout=120) != 0
+    record = json.loads((results.parent / "job.json").read_text())
+    assert record["status"] == "interrupted" and job_status(record["job"]) == "interrupted"
+    summary = run_sweep(load_sweep_config([*args, "retry_failed=false"]))  # interrupted runs resume regardless
+    assert summary.finished == ["gt_rs/Pendulum/base/seed0"]
+    assert_complete(results_of(tmp_path / "tiny"), 1)
+
+
+def test_noise_and_grid_variants_reach_the_recipe(tmp_path):
+    summary = run_sweep(tiny_sweep(tmp_path, "seeds=1", "jobs=2", "obs_noise=[0.1]", "grid.horizon=[3,5]"))
+    assert len(summary.finished) == 4 and not summary.failed, summary.failed
+    configs = {k: (r.config["obs_noise"], r.config["horizon"]) for k, r in results_of(tmp_path / "tiny").items()}
+    assert configs == {
+        "gt_rs/Pendulum/horizon=3/seed0": (0.0, 3), "gt_rs/Pendulum/horizon=5/seed0": (0.0, 5),
+        "gt_rs/Pendulum/obs_noise=0.1,horizon=3/seed0": (0.1, 3), "gt_rs/Pendulum/obs_noise=0.1,horizon=5/seed0": (0.1, 5),
+    }
+
+
+def test_a_run_held_by_another_process_is_waited_for_not_duplicated(tmp_path):
+    import fcntl
+    import threading
+
+    from torchrl_mbrl.bench import expand_grid, run_job
+
+    job = expand_grid(tiny_sweep(tmp_path, "seeds=1"))[0].to_dict()
+    Path(job["run_dir"]).mkdir(parents=True)
+    with open(Path(job["run_dir"]) / ".lock", "w") as held:  # as a straggler recipe would hold it
+        fcntl.flock(held, fcntl.LOCK_EX)
+        outcome = {}
+        worker = threading.Thread(target=lambda: outcome.update(run_job(job)))
+        worker.start()
+        worker.join(timeout=3)
+        assert worker.is_alive() and not (Path(job["run_dir"]) / "job.json").exists()
+    worker.join(timeout=240)
+    assert outcome["status"] == "finished" and outcome["attempts"] == 1

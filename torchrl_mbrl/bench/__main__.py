@@ -1,0 +1,69 @@
+"""The benchmark harness's command line.
+
+    python -m torchrl_mbrl.bench run algos=[pets_cem,sac] envs=[CartPole,Pendulum] seeds=4 total_steps=200000
+    python -m torchrl_mbrl.bench run config=benchmarks/sweeps/small_envs.yaml launcher=ray address=auto
+    python -m torchrl_mbrl.bench status config=benchmarks/sweeps/small_envs.yaml
+    python -m torchrl_mbrl.bench report config=benchmarks/sweeps/small_envs.yaml      # or dir=<sweep folder>
+
+``run`` and ``status`` take the sweep settings of :class:`~torchrl_mbrl.bench.SweepConfig` as ``key=value``;
+``report`` takes ``dir`` (the sweep folder; default ``out/name`` of the settings), ``to`` (default
+``<dir>/report``) and ``window``. ``run`` exits with status 1 if any run failed or was interrupted.
+"""
+from __future__ import annotations
+
+import logging
+import sys
+from collections import Counter
+from pathlib import Path
+
+import yaml
+
+from torchrl_mbrl.bench.config import SweepConfig, load_sweep_config, parse_overrides
+from torchrl_mbrl.bench.grid import expand_grid
+from torchrl_mbrl.bench.jobs import job_status
+from torchrl_mbrl.bench.report import write_report
+from torchrl_mbrl.bench.sweep import run_sweep
+
+COMMANDS = ("run", "status", "report")
+
+
+def _report(args: list[str]) -> int:
+    values = parse_overrides(args)
+    base = yaml.safe_load(Path(values.pop("config")).read_text()) if "config" in values else {}
+    valid = ("dir", "to", "window", "name", "out")
+    unknown = sorted(set(values) - set(valid))
+    if unknown:
+        raise ValueError(f"unknown report setting(s) {', '.join(unknown)}; valid: config, {', '.join(valid)}")
+    settings = SweepConfig(name=values.get("name", base.get("name", "sweep")), out=values.get("out", base.get("out", "runs/bench")))
+    sweep_dir = Path(values.get("dir") or settings.sweep_dir)
+    out = write_report(sweep_dir, values.get("to"), window=int(values.get("window", base.get("window", 5000))))
+    print((out / "report.md").read_text())
+    print(f"report written to {out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] not in COMMANDS:
+        print(__doc__)
+        print(f"expected a command, one of: {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+    command, args = argv[0], argv[1:]
+    if command == "report":
+        return _report(args)
+    config = load_sweep_config(args)
+    if command == "status":
+        jobs = expand_grid(config)
+        statuses = [(job_status(job.to_dict()), job.key) for job in jobs]
+        for status, key in statuses:
+            print(f"{status:>8}  {key}")
+        print(", ".join(f"{n} {s}" for s, n in Counter(s for s, _ in statuses).most_common()))
+        return 0
+    summary = run_sweep(config)
+    print(summary)
+    return 1 if summary.failed or summary.interrupted else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,239 @@
+"""A sweep's settings: parsed from ``key=value`` overrides (and an optional YAML file), validated up front.
+
+Values are YAML, as on a Hydra command line: ``algos=[pets_cem,sac]``, ``seeds=4``,
+``total_steps={sac:10000,pets_cem:600}``, ``grid.horizon=[10,20,30]`` (dots nest).
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from torchrl_mbrl.envs import ENV_NAMES
+
+__all__ = ["LAUNCHERS", "NOISE_MODES", "SCHEMES", "SweepConfig", "find_recipes_dir", "load_sweep_config", "parse_overrides"]
+
+LAUNCHERS = ("local", "ray", "slurm")
+NOISE_MODES = ("one_at_a_time", "product")
+# The paper's early-termination schemes (appendix): (ET env?, termination handling in planning, extra env steps)
+SCHEMES = {
+    "A": (False, "ignore", 0),  # no termination anywhere
+    "B": (True, "penalty", 0),  # terminating env, penalty for terminating in planning
+    "C": (True, "mask", 0),  # terminating env, rewards after a planned termination are zero
+    "D": (True, "ignore", 0),  # terminating env, planning unaware of it
+    "E": (True, "mask", 100),  # C, plus 100 env steps past the boundary to learn the dynamics there
+}
+
+
+@dataclass
+class SweepConfig:
+    """Everything a sweep runs; see the README's "Benchmark harness" section.
+
+    Axes (their product is the grid): ``algos`` x ``envs`` x seeds x noise x ``schemes`` x ``grid``.
+
+    Args:
+        name: the sweep's name: its folder under ``out`` and its wandb group.
+        algos: recipe names (folders of ``recipes_dir``).
+        envs: suite env names; with ``schemes``, the base names of -ET envs (``Hopper`` for Hopper/Hopper-ET).
+        seeds: a count ``n`` (seeds 0..n-1) or a list of seeds.
+        total_steps: env steps per run, one number or ``{algo: steps}``.
+        obs_noise / action_noise: noise levels (sigma_o, sigma_a). ``noise_mode="one_at_a_time"`` (the paper's
+            study) runs the clean env plus each level alone; ``"product"`` every (obs, action) pair.
+        schemes: early-termination schemes (``A``-``E``, :data:`SCHEMES`), for recipes with a ``termination`` option.
+        grid: hyper-parameter axis ``{key: [values]}`` (product over keys), applied to the recipes that have the key.
+        overrides: fixed settings ``{algo: {key: value}}`` (``all`` applies to every recipe), not part of the grid.
+        out: the folder holding every sweep (``out/name/...``).
+        launcher: ``local`` (process pool), ``ray`` (Ray core; ``address`` of a cluster or a fresh local
+            instance), or ``slurm`` (submitit; ``slurm`` holds its executor parameters).
+        jobs: runs at a time (local; 0: cores // threads); also the CPUs of a fresh local Ray instance.
+        threads: CPU threads per run.
+        retry_failed: run failed runs again (they resume from their checkpoints).
+        logger / wandb_project / wandb_mode: the recipes' logger (CSV always with ``csv``; ``wandb`` for one
+            wandb group per sweep).
+        window: env steps of the final-performance window (the paper's 5000).
+        recipes_dir: where the recipes live (default: ``./recipes``, else the repository's).
+        dry_run: print the grid and stop.
+    """
+
+    name: str = "sweep"
+    algos: list[str] = field(default_factory=lambda: ["pets_cem"])
+    envs: list[str] = field(default_factory=lambda: ["CartPole"])
+    seeds: int | list[int] = 1
+    total_steps: int | dict[str, int] = 200_000
+    obs_noise: list[float] = field(default_factory=list)
+    action_noise: list[float] = field(default_factory=list)
+    noise_mode: str = "one_at_a_time"
+    schemes: list[str] = field(default_factory=list)
+    grid: dict[str, list] = field(default_factory=dict)
+    overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    out: str = "runs/bench"
+    launcher: str = "local"
+    jobs: int = 0
+    threads: int = 1
+    address: str | None = None
+    slurm: dict[str, Any] = field(default_factory=dict)
+    retry_failed: bool = True
+    logger: str = "csv"
+    wandb_project: str = "torchrl_mbrl"
+    wandb_mode: str = "offline"
+    window: int = 5000
+    recipes_dir: str | None = None
+    dry_run: bool = False
+
+    # ---- derived --------------------------------------------------------------------------------------------
+    @property
+    def sweep_dir(self) -> Path:
+        return Path(self.out) / self.name
+
+    @property
+    def seed_list(self) -> list[int]:
+        return list(range(self.seeds)) if isinstance(self.seeds, int) else list(self.seeds)
+
+    def steps_for(self, algo: str) -> int:
+        return self.total_steps[algo] if isinstance(self.total_steps, dict) else self.total_steps
+
+    @property
+    def parallel_jobs(self) -> int:
+        return self.jobs or max(1, (os.cpu_count() or 1) // self.threads)
+
+    def recipe_names(self) -> list[str]:
+        return sorted(p.name for p in Path(self.recipes_dir).iterdir() if (p / "config.yaml").exists())
+
+    def recipe_defaults(self, algo: str) -> dict[str, Any]:
+        return yaml.safe_load((Path(self.recipes_dir) / algo / "config.yaml").read_text())
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    # ---- checks ---------------------------------------------------------------------------------------------
+    def validate(self) -> SweepConfig:
+        """Check every value (raising ``ValueError`` naming it and the valid choices) and fill ``recipes_dir``."""
+        self.recipes_dir = str(find_recipes_dir(self.recipes_dir))
+        recipes = self.recipe_names()
+        for name, values in (("algos", self.algos), ("envs", self.envs), ("schemes", self.schemes)):
+            if not isinstance(values, list) or (name != "schemes" and not values):
+                raise ValueError(f"{name} must be a non-empty list, got {values!r}")
+        for algo in self.algos:
+            if algo not in recipes:
+                raise ValueError(f"unknown algorithm {algo!r}; valid (recipes in {self.recipes_dir}): {', '.join(recipes)}")
+        valid_envs = set(ENV_NAMES) | ({n.removesuffix("-ET") for n in ENV_NAMES} if self.schemes else set())
+        for env in self.envs:
+            if env not in valid_envs:
+                raise ValueError(f"unknown env {env!r}; valid: {', '.join(ENV_NAMES)}")
+        seeds = self.seed_list if isinstance(self.seeds, (int, list)) else None
+        if not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds) or len(set(seeds)) != len(seeds):
+            raise ValueError(f"seeds must be a count >= 1 or a list of distinct seeds >= 0, got {self.seeds!r}")
+        if not isinstance(self.total_steps, (int, dict)) or isinstance(self.total_steps, bool):
+            raise ValueError(f"total_steps must be an integer or a mapping {{algo: steps}} (quote it in a shell: "
+                             f"'total_steps={{sac:10000,pets_cem:600}}'), got {self.total_steps!r}")
+        steps = self.total_steps if isinstance(self.total_steps, dict) else {a: self.total_steps for a in self.algos}
+        missing = [a for a in self.algos if a not in steps]
+        if missing:
+            raise ValueError(f"total_steps has no budget for {', '.join(missing)}")
+        bad = {a: s for a, s in steps.items() if not isinstance(s, int) or s < 1}
+        if bad:
+            raise ValueError(f"total_steps must be integers >= 1, got {bad}")
+        for label, levels in (("obs_noise", self.obs_noise), ("action_noise", self.action_noise)):
+            if not isinstance(levels, list) or not all(isinstance(x, (int, float)) and 0 <= x < float("inf") for x in levels):
+                raise ValueError(f"{label} must be a list of noise levels >= 0, got {levels!r}")
+        self._check_choice("noise_mode", self.noise_mode, NOISE_MODES)
+        self._check_choice("launcher", self.launcher, LAUNCHERS)
+        self._check_choice("logger", self.logger, ("csv", "wandb", "none"))
+        for scheme in self.schemes:
+            self._check_choice("scheme", scheme, tuple(SCHEMES))
+        for key, value in (("jobs", self.jobs), ("threads", self.threads), ("window", self.window)):
+            if not isinstance(value, int) or value < (0 if key == "jobs" else 1):
+                raise ValueError(f"{key} must be an integer >= {0 if key == 'jobs' else 1}, got {value!r}")
+        self._check_recipe_keys()
+        return self
+
+    @staticmethod
+    def _check_choice(label: str, value: Any, valid: tuple[str, ...]) -> None:
+        if value not in valid:
+            raise ValueError(f"unknown {label} {value!r}; valid: {', '.join(valid)}")
+
+    def _check_recipe_keys(self) -> None:
+        defaults = {algo: self.recipe_defaults(algo) for algo in self.algos}
+        if not isinstance(self.grid, dict) or not all(isinstance(v, list) and v for v in self.grid.values()):
+            raise ValueError(f"grid must map keys to non-empty lists of values, got {self.grid!r}")
+        for key in self.grid:
+            if not any(key in d for d in defaults.values()):
+                raise ValueError(f"grid key {key!r} is a setting of none of {', '.join(self.algos)}")
+        if self.schemes:
+            lacking = [a for a, d in defaults.items() if "termination" not in d]
+            if lacking:
+                raise ValueError(f"schemes need recipes with a termination option; {', '.join(lacking)} have none")
+            for env in self.envs:
+                base = env.removesuffix("-ET")
+                if f"{base}-ET" not in ENV_NAMES or ("A" in self.schemes and base not in ENV_NAMES):
+                    raise ValueError(f"env {env!r} has no early-termination pair for schemes {self.schemes}; "
+                                     f"valid: {', '.join(n.removesuffix('-ET') for n in ENV_NAMES if n.endswith('-ET'))}")
+        if not isinstance(self.overrides, dict):
+            raise ValueError(f"overrides must map algorithms (or 'all') to settings, got {self.overrides!r}")
+        recipes = self.recipe_names()
+        for algo, settings in self.overrides.items():
+            # a sweep file may hold settings for recipes a command line leaves out of algos; typos are errors
+            if algo != "all" and algo not in recipes:
+                raise ValueError(f"overrides for unknown recipe {algo!r}; valid: all, {', '.join(recipes)}")
+            if not isinstance(settings or {}, dict):
+                raise ValueError(f"overrides.{algo} must map settings to values, got {settings!r}")
+            for key in settings or {}:
+                for target in (self.algos if algo == "all" else [algo]):
+                    defaults.setdefault(target, self.recipe_defaults(target))
+                    if key not in defaults[target]:
+                        raise ValueError(f"{target} has no setting {key!r} (overrides.{algo}); "
+                                         f"valid: {', '.join(k for k in defaults[target] if k != 'hydra')}")
+
+
+def find_recipes_dir(path: str | os.PathLike | None = None) -> Path:
+    """``path``, else ``./recipes``, else the repository's ``recipes/`` (an editable install)."""
+    candidates = [Path(path)] if path else [Path.cwd() / "recipes", Path(__file__).resolve().parents[2] / "recipes"]
+    for candidate in candidates:
+        if candidate.is_dir():
+            return candidate.resolve()
+    raise ValueError(f"no recipes folder at {', '.join(map(str, candidates))}: pass recipes_dir=...")
+
+
+def parse_overrides(overrides: list[str]) -> dict[str, Any]:
+    """``["a=1", "grid.horizon=[10,20]"]`` -> ``{"a": 1, "grid": {"horizon": [10, 20]}}`` (values parsed as YAML)."""
+    result: dict[str, Any] = {}
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"expected key=value, got {item!r}")
+        if text.startswith("{"):  # Hydra's dict syntax {a:1,b:2}: YAML needs a space after each colon
+            text = re.sub(r"(?<=[\w\-]):(?=\S)", ": ", text)
+        value = yaml.safe_load(text) if text else None
+        *parents, leaf = key.split(".")
+        node = result
+        for part in parents:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"{item!r}: {part} is not a mapping")
+        node[leaf] = value
+    return result
+
+
+def _merge(base: dict, extra: dict) -> dict:
+    out = dict(base)
+    for key, value in extra.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def load_sweep_config(overrides: list[str]) -> SweepConfig:
+    """A validated :class:`SweepConfig` from command-line overrides; ``config=file.yaml`` loads a base file."""
+    values = parse_overrides(overrides)
+    path = values.pop("config", None)
+    if path:
+        values = _merge(yaml.safe_load(Path(path).read_text()) or {}, values)
+    valid = [f.name for f in dataclasses.fields(SweepConfig)]
+    unknown = sorted(set(values) - set(valid))
+    if unknown:
+        raise ValueError(f"unknown sweep setting(s) {', '.join(unknown)}; valid: {', '.join(valid)}")
+    return SweepConfig(**values).validate()

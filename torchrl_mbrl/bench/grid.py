@@ -1,0 +1,117 @@
+"""A sweep's grid: one :class:`Job` per algorithm x env x seed x noise x scheme x hyper-parameter point."""
+from __future__ import annotations
+
+import itertools
+import re
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from torchrl_mbrl.bench.config import SCHEMES, SweepConfig
+
+__all__ = ["Job", "expand_grid", "variant_name"]
+
+
+def _format(value: Any) -> str:
+    return f"[{','.join(map(_format, value))}]" if isinstance(value, (list, tuple)) else str(value)
+
+
+def variant_name(axes: dict[str, Any]) -> str:
+    """The folder of a grid point: ``"base"`` or ``"obs_noise=0.1,horizon=20"`` (axes in sweep order)."""
+    return ",".join(f"{k}={_format(v)}" for k, v in axes.items()) or "base"
+
+
+@dataclass
+class Job:
+    """One run of the grid.
+
+    ``axes`` are the grid coordinates besides algorithm, env and seed (they name the run's folder);
+    ``settings`` every override the recipe gets (axes translated to recipe keys, plus the sweep's fixed
+    ``overrides``). ``env`` is the env the recipe runs (an early-termination scheme picks X or X-ET).
+    """
+
+    algo: str
+    env: str
+    seed: int
+    total_steps: int
+    run_dir: str
+    axes: dict[str, Any] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)
+    recipe: str = ""
+    threads: int = 1
+    logger: str = "csv"
+    wandb_project: str = "torchrl_mbrl"
+    wandb_mode: str = "offline"
+    wandb_group: str = ""
+
+    @property
+    def key(self) -> str:
+        return str(Path(self.algo) / self.env / variant_name(self.axes) / f"seed{self.seed}")
+
+    def command(self) -> list[str]:
+        """The recipe's command line (Hydra overrides); always ``resume=true``, so a rerun continues."""
+        args = {
+            "env": self.env, "seed": self.seed, "total_steps": self.total_steps, "run_dir": self.run_dir,
+            "resume": "true", "progress": "false", "logger": self.logger,
+            **({"wandb_group": self.wandb_group, "wandb_project": self.wandb_project, "wandb_mode": self.wandb_mode}
+               if self.logger == "wandb" else {}),
+            **self.settings,
+        }
+        return [sys.executable, self.recipe, *(f"{k}={_hydra_value(v)}" for k, v in args.items())]
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _hydra_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:
+        return "null"
+    if isinstance(value, str) and not re.fullmatch(r"[\w./:+-]*", value):
+        # e.g. a run_dir with "=" and "," (variant folders): quoted, Hydra reads it as one string
+        return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+    return _format(value)
+
+
+def _noise_points(config: SweepConfig) -> list[dict[str, float]]:
+    if not config.obs_noise and not config.action_noise:
+        return [{}]
+    if config.noise_mode == "product":
+        return [{"obs_noise": o, "action_noise": a} for o in config.obs_noise or [0.0] for a in config.action_noise or [0.0]]
+    # the paper's study: the clean env, then each level alone
+    return [{}] + [{"obs_noise": o} for o in config.obs_noise] + [{"action_noise": a} for a in config.action_noise]
+
+
+def expand_grid(config: SweepConfig) -> list[Job]:
+    """Every job of a validated sweep, in a stable order (algorithm, env, variant, seed)."""
+    jobs: dict[str, Job] = {}
+    for algo in config.algos:
+        defaults = config.recipe_defaults(algo)
+        fixed = {**(config.overrides.get("all") or {}), **(config.overrides.get(algo) or {})}
+        grid_keys = [k for k in config.grid if k in defaults]  # a recipe without a grid key runs once for it
+        grid_points = [dict(zip(grid_keys, values)) for values in itertools.product(*(config.grid[k] for k in grid_keys))]
+        for env in config.envs:
+            for noise, scheme, point in itertools.product(_noise_points(config), config.schemes or [None], grid_points):
+                axes: dict[str, Any] = {**noise}
+                settings: dict[str, Any] = {**fixed, **noise}
+                run_env = env
+                if scheme is not None:
+                    terminating, handling, grace = SCHEMES[scheme]
+                    base = env.removesuffix("-ET")
+                    run_env = f"{base}-ET" if terminating else base
+                    axes["scheme"] = scheme
+                    settings.update(termination=handling, termination_grace=grace)
+                axes.update(point)
+                settings.update(point)
+                for seed in config.seed_list:
+                    job = Job(
+                        algo=algo, env=run_env, seed=seed, total_steps=config.steps_for(algo), run_dir="",
+                        axes=axes, settings=settings, recipe=str(Path(config.recipes_dir) / algo / f"{algo}.py"),
+                        threads=config.threads, logger=config.logger, wandb_project=config.wandb_project,
+                        wandb_mode=config.wandb_mode, wandb_group=config.name,
+                    )
+                    job.run_dir = str((config.sweep_dir / job.key).resolve())
+                    jobs.setdefault(job.key, job)  # e.g. schemes A of Hopper and Hopper-ET are one run
+    return list(jobs.values())

@@ -1,0 +1,432 @@
+"""``bench report``: the paper's tables and learning curves from a sweep folder, ours beside the published values.
+
+Writes, under ``<sweep>/report/`` (or ``out=``):
+
+    report.md                 every table below, with the runs' status
+    table1.md / .csv          final performance, algorithms x envs (the paper's Table 1)
+    noise.md / .csv           noisy envs (sigma_o, sigma_a), per env
+    hyperparameters.md / .csv the hyper-parameter grid (e.g. planning horizon x population)
+    termination.md / .csv     the early-termination schemes A-E
+    wall_clock.md / .csv      hours per run and the real-time test
+    curves/<env>.png          learning curves of the algorithms, mean over seeds, the seeds' range shaded
+    curves/<algo>_<env>_variants.png   the same for the variants (noise, scheme, grid point) of one algorithm
+    curves/<algo>/<env>/<variant>.csv   per-seed curves: step,return,seed
+
+A table is written only when the sweep has runs for it. Every number is computed from the runs'
+``results.json``; the published ones come from ``paper_results.json`` (transcribed from the paper).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from functools import cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from torchrl_mbrl.bench.config import SCHEMES, find_recipes_dir
+from torchrl_mbrl.bench.grid import variant_name
+from torchrl_mbrl.bench.jobs import JOB_FILE
+from torchrl_mbrl.bench.metrics import action_seconds, final_performance, learning_curve, mean_std, real_time
+from torchrl_mbrl.envs import ENV_NAMES, env_spec
+from torchrl_mbrl.record import RunResults
+
+__all__ = ["RunRecord", "collect_runs", "display_name", "paper_results", "write_report"]
+
+DISPLAY = {"gt_cem": "GT-CEM", "gt_rs": "GT-RS", "rs": "RS", "mb_mf": "MB-MF", "pets_cem": "PETS-CEM",
+           "pets_rs": "PETS-RS", "me_trpo": "ME-TRPO", "gps": "GPS", "pilco": "PILCO", "svg": "SVG", "mb_mpo": "MB-MPO",
+           "slbo": "SLBO", "ppo": "PPO", "trpo": "TRPO", "td3": "TD3", "sac": "SAC", "ilqg": "iLQG", "random": "Random"}
+NOISE_KEYS = ("obs_noise", "action_noise")
+
+
+def display_name(algo: str) -> str:
+    return DISPLAY.get(algo, algo.upper().replace("_", "-"))
+
+
+@cache
+def paper_results() -> dict[str, Any]:
+    """The paper's numbers (Table 1, wall-clock, noise and early-termination tables) as shipped data."""
+    return json.loads(resources.files("torchrl_mbrl.bench").joinpath("paper_results.json").read_text())
+
+
+@dataclass
+class RunRecord:
+    """One run found in a sweep folder."""
+
+    algo: str
+    env: str
+    seed: int
+    axes: dict[str, Any]
+    status: str
+    results: RunResults | None
+    error: str | None = None
+    run_dir: Path = field(default_factory=Path)
+
+    @property
+    def variant(self) -> str:
+        return variant_name(self.axes)
+
+    @property
+    def base_env(self) -> str:
+        return self.env.removesuffix("-ET") if "scheme" in self.axes else self.env
+
+
+def collect_runs(sweep_dir: str | Path) -> list[RunRecord]:
+    """Every run under ``sweep_dir``: those the harness launched (``job.json``) and loose recipe runs
+    (a ``results.json`` alone counts as the base variant)."""
+    sweep_dir = Path(sweep_dir)
+    if not sweep_dir.is_dir():
+        raise FileNotFoundError(f"no sweep folder {sweep_dir}")
+    records = []
+    dirs = {p.parent for p in sweep_dir.rglob(JOB_FILE)} | {p.parent for p in sweep_dir.rglob("results.json")}
+    for run_dir in sorted(dirs):
+        job_path, results_path = run_dir / JOB_FILE, run_dir / "results.json"
+        record = json.loads(job_path.read_text()) if job_path.exists() else None
+        results = RunResults.load(results_path) if results_path.exists() else None
+        if record:
+            job = record["job"]
+            algo, env, seed, axes = job["algo"], job["env"], job["seed"], job["axes"]
+            status = "finished" if results is not None and results.status == "finished" else record["status"]
+            error = record.get("error") if status == "failed" else None
+        else:
+            algo, env, seed, axes = results.algorithm, results.env, results.seed, {}
+            status, error = results.status, results.error
+        records.append(RunRecord(algo, env, seed, axes, status, results, error, run_dir))
+    return records
+
+
+# ---- formatting ----------------------------------------------------------------------------------------------
+def _cell(mean: float, std: float) -> str:
+    return "n/a" if math.isnan(mean) else f"{mean:.1f} ± {std:.1f}"
+
+
+def _paper_cell(value: list[float] | None) -> str:
+    return "" if value is None else f" ({value[0]:.1f} ± {value[1]:.1f})"
+
+
+def _markdown(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(map(str, r)) + " |" for r in rows])
+
+
+def _write_csv(path: Path, header: list[str], rows: list[list[Any]]) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        writer.writerows(rows)
+
+
+def _algo_order(algos: set[str]) -> list[str]:
+    known = [a for a in DISPLAY if a in algos]
+    return known + sorted(algos - set(known))
+
+
+def _env_order(envs: set[str]) -> list[str]:
+    order = list(ENV_NAMES) + [n.removesuffix("-ET") for n in ENV_NAMES]
+    return sorted(envs, key=lambda e: order.index(e) if e in order else len(order))
+
+
+def _steps_label(runs: list[RunRecord]) -> str:
+    steps = sorted({r.results.total_steps for r in runs if r.results is not None})
+    return "/".join(f"{s:,}" for s in steps)
+
+
+class _Group:
+    """Finished runs of one (algorithm, env, variant): the final performance over seeds."""
+
+    def __init__(self, runs: list[RunRecord], window: int):
+        self.runs = [r for r in runs if r.status == "finished"]
+        self.mean, self.std, self.n = mean_std([final_performance(r.results, window) for r in self.runs])
+
+    def cell(self) -> str:
+        return _cell(self.mean, self.std)
+
+
+def _groups(records: list[RunRecord], window: int, keep) -> dict[tuple[str, str, str], _Group]:
+    grouped: dict[tuple[str, str, str], list[RunRecord]] = {}
+    for r in records:
+        if keep(r):
+            grouped.setdefault((r.algo, r.base_env, r.variant), []).append(r)
+    return {k: _Group(v, window) for k, v in grouped.items()}
+
+
+# ---- tables --------------------------------------------------------------------------------------------------
+def table1(records: list[RunRecord], window: int):
+    groups = _groups(records, window, lambda r: not r.axes)
+    if not groups:
+        return None
+    algos = _algo_order({a for a, _, _ in groups})
+    ours_envs = {e for _, e, _ in groups}
+    # the paper's layout: three blocks of six envs; a block is shown when we ran any of its envs
+    blocks = [list(ENV_NAMES[i:i + 6]) for i in range(0, len(ENV_NAMES), 6)]
+    blocks = [b for b in blocks if ours_envs & set(b)]
+    paper = paper_results()["table1"]
+    tables, csv_rows = [], []
+    for envs in blocks:
+        rows = []
+        for algo in algos:
+            runs = [r for (a, e, _), g in groups.items() if a == algo and e in envs for r in g.runs]
+            row = [f"{display_name(algo)} ({_steps_label(runs) or '-'} steps)"]
+            for env in envs:
+                g = groups.get((algo, env, "base"))
+                published = paper.get(algo, {}).get(env)
+                row.append((g.cell() if g else "") + _paper_cell(published))
+                if g and g.n:
+                    csv_rows.append([algo, env, g.mean, g.std, g.n, _steps_label(g.runs),
+                                     *(published if published else ["", ""])])
+            rows.append(row)
+        tables.append(_markdown(["algorithm", *envs], rows))
+    text = (f"Final performance: mean ± std over seeds of the mean return of the episodes ending in the last "
+            f"{window:,} env steps (the last half of shorter runs); in brackets the paper's Table 1 (200k steps, "
+            f"4 seeds).\n\n" + "\n\n".join(tables))
+    return text, ["algorithm", "env", "mean", "std", "seeds", "total_steps", "paper_mean", "paper_std"], csv_rows
+
+
+def noise_table(records: list[RunRecord], window: int):
+    noisy = [r for r in records if r.axes and set(r.axes) <= set(NOISE_KEYS)]
+    if not noisy:
+        return None
+    groups = _groups(records, window, lambda r: not r.axes or set(r.axes) <= set(NOISE_KEYS))
+    paper = paper_results()["noise"]
+    sections, csv_rows = [], []
+    for env in _env_order({r.env for r in noisy}):
+        # the paper's column order: sigma_o levels (largest first), then sigma_a levels
+        axes = {r.variant: r.axes for r in noisy if r.env == env}
+        variants = ["base"] + sorted(axes, key=lambda v: (not axes[v].get("obs_noise"), -axes[v].get("obs_noise", 0),
+                                                          -axes[v].get("action_noise", 0)))
+        algos = _algo_order({r.algo for r in noisy if r.env == env})
+        rows = []
+        for algo in algos:
+            row = [display_name(algo)]
+            for variant in variants:
+                g = groups.get((algo, env, variant))
+                published = paper.get(algo, {}).get(env, {}).get("clean" if variant == "base" else variant)
+                row.append((g.cell() if g else "") + _paper_cell(published))
+                if g and g.n:
+                    csv_rows.append([algo, env, variant, g.mean, g.std, g.n, *(published or ["", ""])])
+            rows.append(row)
+        sections.append(f"### {env}\n\n" + _markdown(["algorithm", *("clean" if v == "base" else v for v in variants)], rows))
+    text = ("Noisy environments: final performance with observation noise sigma_o or action noise sigma_a; in "
+            "brackets the paper's (appendix tables, where it reports the env).\n\n" + "\n\n".join(sections))
+    return text, ["algorithm", "env", "variant", "mean", "std", "seeds", "paper_mean", "paper_std"], csv_rows
+
+
+def hyperparameter_table(records: list[RunRecord], window: int):
+    swept = [r for r in records if r.axes and not set(r.axes) & {*NOISE_KEYS, "scheme"}]
+    if not swept:
+        return None
+    groups = _groups(records, window, lambda r: r in swept)
+    sections, csv_rows = [], []
+    for algo, env in sorted({(r.algo, r.env) for r in swept}, key=lambda ae: (_algo_order({ae[0]}), ae[1])):
+        points = sorted({tuple(r.axes.items()) for r in swept if r.algo == algo and r.env == env})
+        keys = [k for k, _ in points[0]]
+        for point in points:
+            g = groups[(algo, env, variant_name(dict(point)))]
+            csv_rows.append([algo, env, *(v for _, v in point), g.mean, g.std, g.n])
+        if len(keys) == 2:  # a grid: first key down, second across
+            rows_v = sorted({dict(p)[keys[0]] for p in points})
+            cols_v = sorted({dict(p)[keys[1]] for p in points})
+            rows = [[f"{keys[0]}={rv}", *(groups[(algo, env, variant_name({keys[0]: rv, keys[1]: cv}))].cell()
+                                          if (algo, env, variant_name({keys[0]: rv, keys[1]: cv})) in groups else ""
+                                          for cv in cols_v)] for rv in rows_v]
+            table = _markdown([f"{keys[0]} \\ {keys[1]}", *map(str, cols_v)], rows)
+        else:
+            table = _markdown([*keys, "final performance"],
+                              [[*(v for _, v in p), groups[(algo, env, variant_name(dict(p)))].cell()] for p in points])
+        sections.append(f"### {display_name(algo)} on {env}\n\n{table}")
+    text = ("Hyper-parameter grid (e.g. the planning-horizon study): final performance per setting. The paper shows "
+            "its planning-horizon grid as a figure, so there are no published values to set beside these.\n\n"
+            + "\n\n".join(sections))
+    keys = sorted({k for r in swept for k in r.axes})
+    return text, ["algorithm", "env", *keys, "mean", "std", "seeds"], csv_rows
+
+
+def termination_table(records: list[RunRecord], window: int):
+    schemed = [r for r in records if set(r.axes) == {"scheme"}]
+    if not schemed:
+        return None
+    groups = _groups(records, window, lambda r: r in schemed)
+    paper = paper_results()["termination"]
+    schemes = [s for s in SCHEMES if any(r.axes["scheme"] == s for r in schemed)]
+    rows, csv_rows = [], []
+    for algo in _algo_order({r.algo for r in schemed}):
+        for env in _env_order({r.base_env for r in schemed if r.algo == algo}):
+            row = [display_name(algo), env]
+            for s in schemes:
+                g = groups.get((algo, env, variant_name({"scheme": s})))
+                published = paper.get(algo, {}).get(env, {}).get(s)
+                row.append((g.cell() if g else "") + _paper_cell(published))
+                if g and g.n:
+                    csv_rows.append([algo, env, s, g.mean, g.std, g.n, *(published or ["", ""])])
+            rows.append(row)
+    legend = ("A: env never terminates, planning ignores termination; B: -ET env, planning penalises termination; "
+              "C: -ET env, planned rewards after a termination are zero; D: -ET env, planning ignores termination; "
+              "E: C plus 100 env steps past the termination.")
+    text = (f"Early termination: final performance per scheme ({legend}) In brackets the paper's (PETS-CEM: its "
+            f"learned-dynamics table; GT-CEM/GT-RS: its ground-truth tables, read as A = no ET, D = ET-unaware, "
+            f"C = ET, E = ET with tau = 100).\n\n" + _markdown(["algorithm", "env", *schemes], rows))
+    return text, ["algorithm", "env", "scheme", "mean", "std", "seeds", "paper_mean", "paper_std"], csv_rows
+
+
+def wall_clock_table(records: list[RunRecord]):
+    done = [r for r in records if not r.axes and r.status == "finished"]
+    if not done:
+        return None
+    paper_hours, paper_rt = paper_results()["wall_clock_hours"], paper_results()["real_time"]
+    envs = _env_order({r.env for r in done})
+    rows, csv_rows = [], []
+    for algo in _algo_order({r.algo for r in done}):
+        row, verdicts = [display_name(algo)], []
+        for env in envs:
+            runs = [r for r in done if r.algo == algo and r.env == env]
+            if not runs:
+                row.append("")
+                continue
+            hours = float(np.mean([r.results.wall_clock_s for r in runs])) / 3600
+            seconds = [s for s in (action_seconds(r.results) for r in runs) if s is not None]
+            per_action = float(np.mean(seconds)) if seconds else None
+            fast = [v for v in (real_time(r.results) for r in runs) if v is not None]
+            verdicts += fast
+            published = paper_hours.get(algo, {}).get(env)
+            mark = "" if not fast else (" ✓" if all(fast) else " ✗")
+            text = f"{hours:.2g} h" + (f", {per_action * 1e3:.2f} ms/act{mark}" if per_action is not None else "")
+            row.append(text + (f" ({published} h)" if published is not None else ""))
+            csv_rows.append([algo, env, hours, per_action if per_action is not None else "", env_spec(env).dt,
+                             all(fast) if fast else "", _steps_label(runs), published if published is not None else ""])
+        ours = ("yes" if all(verdicts) else "no") if verdicts else "n/a"
+        theirs = {True: "yes", False: "no"}.get(paper_rt.get(algo), "n/a")
+        rows.append([*row, f"{ours} ({theirs})"])
+    text = ("Wall-clock hours per run (mean over seeds) and milliseconds per action (✓: faster than the env's time "
+            "step dt, the paper's real-time test; ✗: slower); real-time: every env's ✓. In brackets the paper's (200k "
+            "steps, its hardware).\n\n"
+            + _markdown(["algorithm", *envs, "real-time"], rows))
+    return text, ["algorithm", "env", "hours", "action_s", "env_dt", "real_time", "total_steps", "paper_hours"], csv_rows
+
+
+# ---- curves --------------------------------------------------------------------------------------------------
+def write_curves(records: list[RunRecord], out: Path) -> list[Path]:
+    """Per-seed curve CSVs for every (algorithm, env, variant), and one PNG per env of the base variants."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    finished = [r for r in records if r.results is not None and r.results.episode_returns]
+    curves: dict[tuple[str, str, str], list[tuple[int, np.ndarray, np.ndarray]]] = {}
+    for r in finished:
+        steps, values = learning_curve(r.results)
+        curves.setdefault((r.algo, r.base_env, r.variant), []).append((r.seed, steps, values))
+    written = []
+    for (algo, env, variant), seeds in curves.items():
+        path = out / "curves" / algo / env / f"{variant}.csv"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _write_csv(path, ["step", "return", "seed"],
+                   [[int(s), float(v), seed] for seed, steps, values in sorted(seeds, key=lambda x: x[0])
+                    for s, v in zip(steps, values)])
+        written.append(path)
+    def plot(title: str, lines: dict[str, list], path: Path) -> None:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for label, seeds in lines.items():
+            grid = np.unique(np.concatenate([s for _, s, _ in seeds]))
+            stacked = np.stack([np.interp(grid, s, v, left=np.nan) for _, s, v in seeds])
+            (line,) = ax.plot(grid, np.nanmean(stacked, axis=0), label=f"{label} ({len(seeds)} seeds)")
+            if len(seeds) > 1:  # the seeds' range
+                ax.fill_between(grid, np.nanmin(stacked, axis=0), np.nanmax(stacked, axis=0), color=line.get_color(),
+                                alpha=0.2, linewidth=0)
+        ax.set(title=title, xlabel="env steps", ylabel="episode return (5-iteration window)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+
+    # one figure per env comparing the algorithms (base variants) ...
+    for env in _env_order({env for _, env, variant in curves if variant == "base"}):
+        algos = _algo_order({a for a, e, v in curves if e == env and v == "base"})
+        plot(env, {display_name(a): curves[(a, env, "base")] for a in algos}, out / "curves" / f"{env}.png")
+    # ... and one per algorithm and env comparing its variants (noise levels, schemes, grid points)
+    for algo, env in sorted({(a, e) for a, e, v in curves if v != "base"}):
+        variants = sorted(v for a, e, v in curves if (a, e) == (algo, env))
+        plot(f"{display_name(algo)} on {env}", {v: curves[(algo, env, v)] for v in variants},
+             out / "curves" / f"{algo}_{env}_variants.png")
+    return written
+
+
+# ---- the report ----------------------------------------------------------------------------------------------
+BOOKKEEPING = {"env", "seed", "total_steps", "run_dir", "resume", "progress", "logger", "wandb_project", "wandb_group",
+               "wandb_mode", "checkpoint_every"}
+
+
+def _settings_section(records: list[RunRecord]) -> str:
+    """Per recipe, the settings every one of its runs changed from the recipe's ``config.yaml``."""
+    try:
+        recipes = find_recipes_dir()
+    except ValueError:
+        return ""
+    lines = []
+    for algo in _algo_order({r.algo for r in records}):
+        path = recipes / algo / "config.yaml"
+        configs = [r.results.config for r in records if r.algo == algo and r.results is not None]
+        if not path.exists() or not configs:
+            continue
+        defaults = yaml.safe_load(path.read_text())
+        changed = {k: v for k, v in configs[0].items() if k not in BOOKKEEPING and k in defaults and v != defaults[k]
+                   and all(c.get(k) == v for c in configs)}
+        if changed:
+            lines.append(f"- {display_name(algo)}: " + " ".join(f"{k}={v}" for k, v in changed.items()))
+    return ("Settings beyond the recipes' defaults (shared by all runs of a recipe):\n\n" + "\n".join(lines)) if lines else ""
+
+
+def _status_section(records: list[RunRecord]) -> str:
+    counts: dict[str, int] = {}
+    for r in records:
+        counts[r.status] = counts.get(r.status, 0) + 1
+    lines = [f"Runs: {len(records)} ({', '.join(f'{n} {s}' for s, n in sorted(counts.items()))})."]
+    hours = sum(r.results.wall_clock_s for r in records if r.results is not None) / 3600
+    lines.append(f"Compute: {hours:.2f} run-hours in all.")
+    failed = [r for r in records if r.status == "failed"]
+    if failed:
+        lines.append("\nFailed runs:\n")
+        lines += [f"- `{r.run_dir.name}` {r.algo} {r.env} {r.variant}: {(r.error or '?').splitlines()[-1]}" for r in failed]
+    return "\n".join(lines)
+
+
+def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, window: int = 5000, curves: bool = True
+                 ) -> Path:
+    """Write the report of the runs under ``sweep_dir`` to ``out`` (default ``sweep_dir/report``); returns ``out``."""
+    if window < 1:
+        raise ValueError(f"window must be >= 1 env steps, got {window}")
+    records = collect_runs(sweep_dir)
+    if not records:
+        raise FileNotFoundError(f"no runs (results.json or job.json) under {sweep_dir}")
+    out = Path(out) if out is not None else Path(sweep_dir) / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    sections = [f"# Benchmark report: {Path(sweep_dir).name}\n\n{_status_section(records)}"]
+    settings = _settings_section(records)
+    if settings:
+        sections.append(settings)
+    tables = {
+        "table1": ("Final performance", table1(records, window)),
+        "noise": ("Noisy environments", noise_table(records, window)),
+        "hyperparameters": ("Hyper-parameter grid", hyperparameter_table(records, window)),
+        "termination": ("Early termination", termination_table(records, window)),
+        "wall_clock": ("Wall-clock time", wall_clock_table(records)),
+    }
+    for name, (title, table) in tables.items():
+        if table is None:
+            continue
+        text, header, rows = table
+        (out / f"{name}.md").write_text(f"## {title}\n\n{text}\n")
+        _write_csv(out / f"{name}.csv", header, rows)
+        sections.append(f"## {title}\n\n{text}")
+    if curves:
+        pngs = [p for p in write_curves(records, out) if p.suffix == ".png"]
+        sections.append("## Learning curves\n\n" + "\n".join(f"![{p.stem}]({p.relative_to(out)})" for p in pngs))
+    (out / "report.md").write_text("\n\n".join(sections) + "\n")
+    return out
