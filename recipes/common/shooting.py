@@ -94,8 +94,9 @@ def train(cfg: DictConfig, algorithm: str) -> RunResults:
         if isinstance(model.simulator, MujocoSimulator) and device.type != "cpu":
             raise ValueError("the MuJoCo ground-truth model runs on the CPU: use device=cpu")
     planner = make_planner(cfg, model)
+    timed_planner = run.time_actions(planner)
     collector = Collector(
-        env, run.time_actions(planner), frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device,
+        env, timed_planner, frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device,
         init_random_frames=cfg.init_random_steps if learned else 0,
     )
     state = {"env": env, "planner": planner}
@@ -107,9 +108,9 @@ def train(cfg: DictConfig, algorithm: str) -> RunResults:
 
     def on_batch(batch) -> dict:
         metrics = {}
-        if planner.planning_calls:
-            metrics["time/planning_s"] = planner.planning_seconds / planner.planning_calls
-            planner.planning_seconds, planner.planning_calls = 0.0, 0
+        planning_s = timed_planner.lap()  # seconds per action in this batch
+        if planning_s is not None:
+            metrics["time/planning_s"] = planning_s
         if learned:
             buffer.extend(batch.reshape(-1))
             start = time.perf_counter()

@@ -184,7 +184,8 @@ class SweepConfig:
                 raise ValueError(f"overrides.{algo} must map settings to values, got {settings!r}")
             for key in settings or {}:
                 for target in (self.algos if algo == "all" else [algo]):
-                    defaults.setdefault(target, self.recipe_defaults(target))
+                    if target not in defaults:
+                        defaults[target] = self.recipe_defaults(target)
                     if key not in defaults[target]:
                         raise ValueError(f"{target} has no setting {key!r} (overrides.{algo}); "
                                          f"valid: {', '.join(k for k in defaults[target] if k != 'hydra')}")

@@ -221,28 +221,32 @@ def hyperparameter_table(records: list[RunRecord], window: int):
     if not swept:
         return None
     groups = _groups(records, window, lambda r: r in swept)
+    keys = list(dict.fromkeys(k for r in swept for k in r.axes))  # the grid's order
     sections, csv_rows = [], []
-    for algo, env in sorted({(r.algo, r.env) for r in swept}, key=lambda ae: (_algo_order({ae[0]}), ae[1])):
-        points = sorted({tuple(r.axes.items()) for r in swept if r.algo == algo and r.env == env})
-        keys = [k for k, _ in points[0]]
-        for point in points:
-            g = groups[(algo, env, variant_name(dict(point)))]
-            csv_rows.append([algo, env, *(v for _, v in point), g.mean, g.std, g.n])
-        if len(keys) == 2:  # a grid: first key down, second across
-            rows_v = sorted({dict(p)[keys[0]] for p in points})
-            cols_v = sorted({dict(p)[keys[1]] for p in points})
-            rows = [[f"{keys[0]}={rv}", *(groups[(algo, env, variant_name({keys[0]: rv, keys[1]: cv}))].cell()
-                                          if (algo, env, variant_name({keys[0]: rv, keys[1]: cv})) in groups else ""
-                                          for cv in cols_v)] for rv in rows_v]
-            table = _markdown([f"{keys[0]} \\ {keys[1]}", *map(str, cols_v)], rows)
-        else:
-            table = _markdown([*keys, "final performance"],
-                              [[*(v for _, v in p), groups[(algo, env, variant_name(dict(p)))].cell()] for p in points])
-        sections.append(f"### {display_name(algo)} on {env}\n\n{table}")
+    for algo in _algo_order({r.algo for r in swept}):
+        for env in _env_order({r.env for r in swept if r.algo == algo}):
+            points = sorted({tuple(r.axes.items()) for r in swept if (r.algo, r.env) == (algo, env)})
+
+            def cell(point: dict) -> str:
+                g = groups.get((algo, env, variant_name(point)))
+                return g.cell() if g else ""
+
+            for point in map(dict, points):
+                g = groups[(algo, env, variant_name(point))]
+                csv_rows.append([algo, env, *(point.get(k, "") for k in keys), g.mean, g.std, g.n])
+            point_keys = [k for k, _ in points[0]]
+            if len(point_keys) == 2:  # a grid: first key down, second across
+                down, across = point_keys
+                rows_v = sorted({dict(p)[down] for p in points})
+                cols_v = sorted({dict(p)[across] for p in points})
+                table = _markdown([f"{down} \\ {across}", *map(str, cols_v)],
+                                  [[f"{down}={rv}", *(cell({down: rv, across: cv}) for cv in cols_v)] for rv in rows_v])
+            else:
+                table = _markdown([*point_keys, "final performance"], [[*(v for _, v in p), cell(dict(p))] for p in points])
+            sections.append(f"### {display_name(algo)} on {env}\n\n{table}")
     text = ("Hyper-parameter grid (e.g. the planning-horizon study): final performance per setting. The paper shows "
             "its planning-horizon grid as a figure, so there are no published values to set beside these.\n\n"
             + "\n\n".join(sections))
-    keys = sorted({k for r in swept for k in r.axes})
     return text, ["algorithm", "env", *keys, "mean", "std", "seeds"], csv_rows
 
 

@@ -51,8 +51,8 @@ def run_sweep(config: SweepConfig) -> SweepSummary:
     sweep_dir = config.sweep_dir
     summary = SweepSummary()
     todo: list[Job] = []
-    for job in jobs:
-        status = job_status(job.to_dict())
+    statuses = [job_status(job.to_dict()) for job in jobs]
+    for job, status in zip(jobs, statuses):
         if status == "finished":
             summary.skipped.append(job.key)
         elif status == "failed" and not config.retry_failed:
@@ -60,8 +60,8 @@ def run_sweep(config: SweepConfig) -> SweepSummary:
         else:
             todo.append(job)
     if config.dry_run:
-        for job in jobs:
-            print(f"{job_status(job.to_dict()):>8}  {job.key}  {' '.join(job.command()[2:])}")
+        for job, status in zip(jobs, statuses):
+            print(f"{status:>8}  {job.key}  {' '.join(job.command()[2:])}")
         print(f"{len(jobs)} jobs, {len(todo)} to run")
         return summary
     sweep_dir.mkdir(parents=True, exist_ok=True)

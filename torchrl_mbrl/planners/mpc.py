@@ -1,7 +1,6 @@
 """Model-predictive control: a planner module that reads observations and writes actions."""
 from __future__ import annotations
 
-import time
 
 import torch
 from tensordict import TensorDictBase
@@ -78,7 +77,6 @@ class MPCPlanner(TensorDictModuleBase):
             self.generator = torch.Generator(device=self.low.device)
             self.generator.manual_seed(seed)
         self._previous: torch.Tensor | None = None
-        self.planning_seconds, self.planning_calls = 0.0, 0  # cumulative, for time/planning_s logs
         self.in_keys = [observation_key]
         self.out_keys = [action_key]
 
@@ -157,9 +155,6 @@ class MPCPlanner(TensorDictModuleBase):
         if is_init is not None and bool(is_init.any()):
             self.reset()
         observation = tensordict.get(self.in_keys[0])
-        start = time.perf_counter()
         action = self.plan(observation)[..., 0, :]
-        self.planning_seconds += time.perf_counter() - start
-        self.planning_calls += 1
         tensordict.set(self.out_keys[0], torch.maximum(torch.minimum(action, self.high), self.low))
         return tensordict

@@ -24,6 +24,8 @@ class ActionTimer(TensorDictModuleBase):
         >>> _ = timer(TensorDict(observation=torch.ones(3)))
         >>> timer.calls, timer.seconds > 0
         (1, True)
+        >>> timer.lap() > 0, timer.lap()
+        (True, None)
     """
 
     def __init__(self, policy: TensorDictModuleBase):
@@ -32,6 +34,7 @@ class ActionTimer(TensorDictModuleBase):
         self.in_keys = list(policy.in_keys)
         self.out_keys = list(policy.out_keys)
         self.seconds, self.calls = 0.0, 0
+        self._lap = (0.0, 0)
 
     def forward(self, tensordict: TensorDictBase, *args, **kwargs) -> TensorDictBase:
         start = time.perf_counter()
@@ -39,3 +42,9 @@ class ActionTimer(TensorDictModuleBase):
         self.seconds += time.perf_counter() - start
         self.calls += 1
         return out
+
+    def lap(self) -> float | None:
+        """Mean seconds per call since the previous ``lap()`` (None if there was no call), e.g. per batch."""
+        seconds, calls = self.seconds - self._lap[0], self.calls - self._lap[1]
+        self._lap = (self.seconds, self.calls)
+        return seconds / calls if calls else None
