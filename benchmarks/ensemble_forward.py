@@ -64,11 +64,11 @@ def main() -> None:
                 with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
                     return sync(model.net(x))
 
-            model.autocast = bf16
             model.propagation = "fixed_model"
 
             def predict():
-                return sync(model.predict(obs, act))
+                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+                    return sync(model.predict(obs, act))
 
             timings = {
                 "bare bmm chain": median_seconds(bare, args.repeats),

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from timing import markdown_table, median_seconds
-from torchrl_mbrl.envs import ENV_NAMES, GYMNASIUM_IDS, make_env
+from torchrl_mbrl.suite import ENV_NAMES, GYMNASIUM_IDS, make_env
 
 NO_EXTRAS = {f"include_{k}_in_observation": False for k in ("cinert", "cvel", "qfrc_actuator", "cfrc_ext")}
 # the Gymnasium environment stepping the same physics

@@ -20,7 +20,7 @@ import torch
 from mujoco import rollout as mj_rollout
 
 from timing import markdown_table, median_seconds
-from torchrl_mbrl.envs import ENV_NAMES, GroundTruthDynamics, make_env
+from torchrl_mbrl.suite import ENV_NAMES, ground_truth_dynamics, make_env
 
 
 def start_states(name: str, batch: int, seed: int) -> torch.Tensor:
@@ -41,7 +41,7 @@ def main() -> None:
 
     rows = []
     for name in args.envs:
-        model = GroundTruthDynamics(name, num_threads=args.threads)
+        model = ground_truth_dynamics(name, num_threads=args.threads)
         sim = model.simulator
         if not hasattr(sim, "frame_skip"):
             raise SystemExit(f"{name} is not a MuJoCo environment; this benchmark compares against mujoco.rollout")

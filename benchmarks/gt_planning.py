@@ -21,7 +21,7 @@ from mujoco import rollout as mj_rollout
 from tensordict import TensorDict
 
 from timing import markdown_table, median_seconds
-from torchrl_mbrl.envs import GroundTruthDynamics, ImaginedEnv, make_env
+from torchrl_mbrl.suite import ground_truth_dynamics, imagined_env, make_env
 from torchrl_mbrl.planners import CEMOptimizer, MPCPlanner
 
 
@@ -35,9 +35,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
-    model = GroundTruthDynamics(args.env, num_threads=args.threads)
+    model = ground_truth_dynamics(args.env, num_threads=args.threads)
     planner = MPCPlanner(
-        ImaginedEnv(model, args.env), CEMOptimizer(population=args.population, num_elites=args.population // 10,
+        imagined_env(model, args.env), CEMOptimizer(population=args.population, num_elites=args.population // 10,
                                                    iterations=args.iterations, min_variance=0.0),
         horizon=args.horizon, warm_start=False, seed=0,
     )

@@ -16,10 +16,11 @@ from tensordict import TensorDict
 
 from timing import markdown_table, median_seconds
 from torchrl_mbrl.envs import ImaginedEnv
+from torchrl_mbrl.suite import imagined_env, make_env, reward_module
 from torchrl_mbrl.modules import EnsembleWorldModel
 
 
-def plain_loop(model: EnsembleWorldModel, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+def plain_loop(model: EnsembleWorldModel, obs: torch.Tensor, actions: torch.Tensor, bf16: bool) -> torch.Tensor:
     """The reference: hand-written batched matmuls, no modules, no TensorDicts."""
     layers = model.net.layers
     weights = [layer.weight for layer in layers]
@@ -28,7 +29,7 @@ def plain_loop(model: EnsembleWorldModel, obs: torch.Tensor, actions: torch.Tens
     t_mean, t_std = model.target_normalizer.mean, model.target_normalizer.std
     k, d = model.num_members, model.observation_dim
     returns = obs.new_zeros(obs.shape[0])
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=model.autocast):
+    with torch.autocast(obs.device.type, dtype=torch.bfloat16, enabled=bf16):
         for t in range(actions.shape[1]):
             a = actions[:, t]
             h = ((torch.cat([obs, a], -1) - in_mean) / in_std).expand(k, *obs.shape[:-1], d + a.shape[-1])
@@ -54,10 +55,13 @@ def main() -> None:
     args = parser.parse_args()
     torch.manual_seed(0)
     device = torch.device(args.device)
-    model = EnsembleWorldModel(17, 6, num_members=args.members, probabilistic=args.probabilistic, autocast=args.autocast)
+    model = EnsembleWorldModel(17, 6, num_members=args.members, probabilistic=args.probabilistic)
     model.fit_normalizers(torch.randn(1000, 17), torch.rand(1000, 6) * 2 - 1, torch.randn(1000, 17))
     model = model.to(device)
-    env = ImaginedEnv(model, "HalfCheetah")
+    env = imagined_env(model, "HalfCheetah", autocast=args.autocast)
+    # the generic constructor with the reward as a TensorDictModule (what a user's own task would pass)
+    generic = ImaginedEnv(model, reward=reward_module("HalfCheetah"), env=make_env("HalfCheetah", device=device),
+                          autocast=args.autocast)
     obs = torch.randn(args.batch, 17, device=device)
     actions = torch.rand(args.batch, args.horizon, 6, device=device) * 2 - 1
     action_list = [actions[:, t] for t in range(args.horizon)]
@@ -72,13 +76,15 @@ def main() -> None:
         return sync(env.rollout(args.horizon, actions=action_list, auto_reset=False, tensordict=start))
 
     with torch.no_grad():
-        ref = plain_loop(model, obs, actions)
+        ref = plain_loop(model, obs, actions, args.autocast)
         fast = env.imagine(obs, actions)
         rolled = run_env()["next", "reward"].sum((1, 2))
         tol = 1e-1 if args.autocast else 1e-3
         assert torch.allclose(ref, fast, rtol=tol, atol=tol) and torch.allclose(ref, rolled, rtol=tol, atol=tol)
-        t_plain = median_seconds(lambda: sync(plain_loop(model, obs, actions)), args.repeats)
+        assert torch.allclose(fast, generic.imagine(obs, actions), rtol=tol, atol=tol)
+        t_plain = median_seconds(lambda: sync(plain_loop(model, obs, actions, args.autocast)), args.repeats)
         t_fast = median_seconds(lambda: sync(env.imagine(obs, actions)), args.repeats)
+        t_generic = median_seconds(lambda: sync(generic.imagine(obs, actions)), args.repeats)
         t_env = median_seconds(run_env, args.repeats)
     print(
         f"B={args.batch} H={args.horizon} K={args.members} 4x200 swish, "
@@ -87,6 +93,7 @@ def main() -> None:
     rows = [
         ["plain torch loop", f"{t_plain * 1e3:.1f}", "1.00"],
         ["ImaginedEnv.imagine (fast path)", f"{t_fast * 1e3:.1f}", f"{t_fast / t_plain:.2f}"],
+        ["ImaginedEnv.imagine, reward as a TensorDictModule", f"{t_generic * 1e3:.1f}", f"{t_generic / t_plain:.2f}"],
         ["ImaginedEnv.rollout (TorchRL)", f"{t_env * 1e3:.1f}", f"{t_env / t_plain:.2f}"],
     ]
     print(markdown_table(["path", "ms per rollout", "x plain"], rows))

@@ -23,7 +23,7 @@ import torch
 from tensordict import TensorDict
 
 from timing import markdown_table
-from torchrl_mbrl.envs import ImaginedEnv, make_env
+from torchrl_mbrl.suite import imagined_env, make_env
 from torchrl_mbrl.modules import EnsembleWorldModel
 from torchrl_mbrl.trainers import DynamicsTrainer
 
@@ -48,7 +48,7 @@ def random_policy(generator):
 
 
 def shooting_policy(model, generator, candidates=500, horizon=10):
-    imagined = ImaginedEnv(model, "HalfCheetah")
+    imagined = imagined_env(model, "HalfCheetah", autocast=True)
 
     @torch.no_grad()
     def act(obs):
@@ -84,7 +84,7 @@ def main() -> None:
     env = make_env("HalfCheetah", seed=args.seed)
     t0 = time.perf_counter()
     random_data = collect(env, args.transitions, random_policy(g))
-    planner_model = EnsembleWorldModel(17, 6, num_members=1, autocast=True)
+    planner_model = EnsembleWorldModel(17, 6, num_members=1)
     DynamicsTrainer(planner_model, epochs=args.epochs, seed=args.seed).fit(random_data)
     policy_data = collect(env, args.transitions, shooting_policy(planner_model, g))
     data = torch.cat([random_data, policy_data])

@@ -23,7 +23,7 @@ from tensordict import TensorDict
 from torchrl.modules import CEMPlanner
 
 from timing import markdown_table, median_seconds
-from torchrl_mbrl.envs import ImaginedEnv
+from torchrl_mbrl.suite import imagined_env
 from torchrl_mbrl.modules import EnsembleWorldModel
 from torchrl_mbrl.planners import CEMOptimizer, MPCPlanner
 
@@ -84,14 +84,15 @@ def main() -> None:
     torch.manual_seed(0)
     model = EnsembleWorldModel(OBS, ACT, num_members=5, probabilistic=True, propagation="fixed_model", sample_aleatoric=True)
     model.fit_normalizers(torch.randn(1000, OBS), torch.rand(1000, ACT) * 2 - 1, torch.randn(1000, OBS) * 0.1)
-    env = ImaginedEnv(model, "HalfCheetah")
+    envs = {False: imagined_env(model, "HalfCheetah"), True: imagined_env(model, "HalfCheetah", autocast=True)}
+    env = envs[False]
     cem = CEMOptimizer(population=args.population, num_elites=args.elites, iterations=args.iterations)
     obs = torch.randn(OBS)
     td = TensorDict(observation=obs, batch_size=[])
     rows, timings = [], {}
 
     def ours(particles, autocast):
-        planner = MPCPlanner(env, cem, horizon=args.horizon, num_particles=particles, warm_start=False, autocast=autocast)
+        planner = MPCPlanner(envs[autocast], cem, horizon=args.horizon, num_particles=particles, warm_start=False)
         return lambda: planner(td.clone())
 
     with torch.no_grad():
@@ -106,7 +107,7 @@ def main() -> None:
             timings[f"ours, TS-inf without aleatoric sampling (deduplicated) {precision}"] = median_seconds(
                 ours(args.particles, bf16), args.repeats
             )
-        model.propagation, model.sample_aleatoric, model.autocast = "expectation", False, False
+        model.propagation, model.sample_aleatoric = "expectation", False
         timings["ours, 1 particle, ensemble mean, fp32"] = median_seconds(ours(1, False), args.repeats)
         torchrl_cem = CEMPlanner(
             env, planning_horizon=args.horizon, optim_steps=args.iterations, num_candidates=args.population,

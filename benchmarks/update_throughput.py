@@ -19,7 +19,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import ClipPPOLoss, SACLoss, SoftUpdate, TD3Loss, ValueEstimators
 
 from timing import markdown_table, median_seconds
-from torchrl_mbrl.envs import env_spec, make_env
+from torchrl_mbrl.suite import env_spec, make_env
 from torchrl_mbrl.modules import deterministic_actor, gaussian_actor, q_network, value_network
 from torchrl_mbrl.objectives import TRPOLoss
 

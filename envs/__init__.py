@@ -1,46 +1,38 @@
-"""The MBBL benchmark suite: one :class:`~torchrl_mbrl.envs.definition.EnvDefinition` per environment.
+"""The MBBL benchmark suite: its 18 environments by name, on the generic blocks of ``torchrl_mbrl.envs``.
 
-Installed as ``torchrl_mbrl.suite``. To add an environment, write its definition next to the others and
-append it to ``DEFINITIONS``; ``make_env``, the reward/termination modules, the ground-truth model and the
-Gymnasium registration pick it up from here.
+Installed as ``torchrl_mbrl.suite`` (the definitions live in the repository's top-level ``envs/`` folder).
+The dependency runs one way: this package imports the generic library, nothing generic imports it.
+Importing it registers the suite's Gymnasium ids (``mbbl/<Name>-v0``).
+
+To add an environment, write its :class:`~torchrl_mbrl.envs.EnvDefinition` next to the others and append
+it to ``registry.DEFINITIONS``; every factory here and the Gymnasium registration pick it up.
 """
 from __future__ import annotations
 
-from .classic import ACROBOT, CARTPOLE, MOUNTAIN_CAR, PENDULUM
-from .locomotion import (
-    ANT,
-    ANT_ET,
-    HALF_CHEETAH,
-    HOPPER,
-    HOPPER_ET,
-    HUMANOID_ET,
-    SLIM_HUMANOID,
-    SLIM_HUMANOID_ET,
-    SWIMMER,
-    SWIMMER_V0,
-    WALKER,
-    WALKER_ET,
+from .factories import (
+    ground_truth_dynamics,
+    ground_truth_model,
+    imagined_env,
+    make_env,
+    reward_module,
+    termination_module,
 )
-from .mujoco_control import INVERTED_PENDULUM, REACHER
+from .gym_registration import make_gymnasium_env, register_gymnasium_envs
+from .registry import DEFINITIONS, ENV_NAMES, GYMNASIUM_IDS, env_spec
 
-# in the paper's order
-DEFINITIONS = (
-    PENDULUM,
-    INVERTED_PENDULUM,
-    ACROBOT,
-    CARTPOLE,
-    MOUNTAIN_CAR,
-    REACHER,
-    HALF_CHEETAH,
-    SWIMMER_V0,
-    SWIMMER,
-    ANT,
-    ANT_ET,
-    WALKER,
-    WALKER_ET,
-    HOPPER,
-    HOPPER_ET,
-    SLIM_HUMANOID,
-    SLIM_HUMANOID_ET,
-    HUMANOID_ET,
-)
+__all__ = [
+    "DEFINITIONS",
+    "ENV_NAMES",
+    "GYMNASIUM_IDS",
+    "env_spec",
+    "ground_truth_dynamics",
+    "ground_truth_model",
+    "imagined_env",
+    "make_env",
+    "make_gymnasium_env",
+    "register_gymnasium_envs",
+    "reward_module",
+    "termination_module",
+]
+
+register_gymnasium_envs()

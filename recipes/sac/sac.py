@@ -19,7 +19,7 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from torchrl_mbrl.envs import env_spec, make_env
+from torchrl_mbrl.suite import env_spec, make_env
 from torchrl_mbrl.modules import gaussian_actor, q_network
 from torchrl_mbrl.record import Run, RunResults
 
@@ -54,27 +54,26 @@ def train(cfg: DictConfig) -> RunResults:
         target_update.step()
         return {"train/loss_qvalue": out["loss_qvalue"], "train/loss_actor": out["loss_actor"], "train/alpha": out["alpha"]}
 
-    # the collector resets its env on creation: restore after, then reset, so a resumed run continues exactly
     collector = Collector(
         env, run.time_actions(actor), frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device,
         init_random_frames=cfg.init_random_steps,
     )
     state = {"actor": actor, "loss": loss, "optim_actor": optim_actor, "optim_critic": optim_critic,
              "optim_alpha": optim_alpha, "buffer": buffer, "env": env}
-    if run.restore(state):
-        collector.reset()
-    collector.init_random_frames = max(0, cfg.init_random_steps - run.env_steps)
+    run.restore(state, collector)
 
-    def on_batch(batch) -> dict | None:
-        buffer.extend(batch.reshape(-1))
-        if run.env_steps < cfg.init_random_steps:
-            return None
-        start, n_updates = time.perf_counter(), max(1, int(cfg.utd_ratio * batch.numel()))
-        for _ in range(n_updates):
-            metrics = update()
-        return {**metrics, "time/updates_per_s": n_updates / (time.perf_counter() - start)}
-
-    return run.loop(collector, state, on_batch)
+    with run:
+        for batch in collector:  # collect
+            run.record(batch)
+            buffer.extend(batch.reshape(-1))  # store
+            if run.env_steps >= cfg.init_random_steps:  # update, utd_ratio gradient steps per env step
+                start, n_updates = time.perf_counter(), max(1, int(cfg.utd_ratio * batch.numel()))
+                for _ in range(n_updates):
+                    metrics = update()
+                run.log({**metrics, "time/updates_per_s": n_updates / (time.perf_counter() - start)})
+            if run.end_of_batch(state):
+                break
+        return run.close(collector, state)
 
 
 @hydra.main(config_path=".", config_name="config", version_base=None)

@@ -20,7 +20,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate, TD3Loss
 
-from torchrl_mbrl.envs import env_spec, make_env
+from torchrl_mbrl.suite import env_spec, make_env
 from torchrl_mbrl.modules import deterministic_actor, q_network
 from torchrl_mbrl.record import Run, RunResults
 
@@ -74,22 +74,22 @@ def train(cfg: DictConfig) -> RunResults:
     )
     state = {"actor": actor, "loss": loss, "optim_actor": optim_actor, "optim_critic": optim_critic,
              "buffer": buffer, "env": env, "updates": updates}
-    if run.restore(state):
-        collector.reset()
+    if run.restore(state, collector):
         updates = state["updates"]
-    collector.init_random_frames = max(0, cfg.init_random_steps - run.env_steps)
 
-    def on_batch(batch) -> dict | None:
-        buffer.extend(batch.reshape(-1))
-        if run.env_steps < cfg.init_random_steps:
-            return None
-        start, n_updates = time.perf_counter(), max(1, int(cfg.utd_ratio * batch.numel()))
-        metrics = {}
-        for _ in range(n_updates):
-            metrics.update(update())
-        return {**metrics, "time/updates_per_s": n_updates / (time.perf_counter() - start)}
-
-    return run.loop(collector, state, on_batch)
+    with run:
+        for batch in collector:  # collect
+            run.record(batch)
+            buffer.extend(batch.reshape(-1))  # store
+            if run.env_steps >= cfg.init_random_steps:  # update, utd_ratio gradient steps per env step
+                start, n_updates = time.perf_counter(), max(1, int(cfg.utd_ratio * batch.numel()))
+                metrics = {}
+                for _ in range(n_updates):
+                    metrics.update(update())
+                run.log({**metrics, "time/updates_per_s": n_updates / (time.perf_counter() - start)})
+            if run.end_of_batch(state):
+                break
+        return run.close(collector, state)
 
 
 @hydra.main(config_path=".", config_name="config", version_base=None)

@@ -21,7 +21,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import ClipTransform, TransformedEnv
 from torchrl.objectives import ValueEstimators
 
-from torchrl_mbrl.envs import env_spec, make_env
+from torchrl_mbrl.suite import env_spec, make_env
 from torchrl_mbrl.modules import gaussian_actor, value_network
 from torchrl_mbrl.objectives import TRPOLoss
 from torchrl_mbrl.record import Run, RunResults
@@ -62,16 +62,18 @@ def train(cfg: DictConfig) -> RunResults:
 
     collector = Collector(env, run.time_actions(actor), frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device)
     state = {"actor": actor, "critic": critic, "optim_critic": optim_critic, "env": env}
-    if run.restore(state):
-        collector.reset()
+    run.restore(state, collector)
 
-    def on_batch(batch) -> dict:
-        start = time.perf_counter()
-        metrics = update(batch)
-        collector.update_policy_weights_()
-        return {**metrics, "time/updates_per_s": 1.0 / (time.perf_counter() - start)}
-
-    return run.loop(collector, state, on_batch)
+    with run:
+        for batch in collector:  # collect one on-policy batch
+            run.record(batch)
+            start = time.perf_counter()
+            metrics = update(batch)  # GAE, one natural-gradient step, value epochs
+            collector.update_policy_weights_()
+            run.log({**metrics, "time/updates_per_s": 1.0 / (time.perf_counter() - start)})
+            if run.end_of_batch(state):
+                break
+        return run.close(collector, state)
 
 
 @hydra.main(config_path=".", config_name="config", version_base=None)

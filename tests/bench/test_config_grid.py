@@ -65,7 +65,7 @@ def test_grid_is_the_product_of_algorithms_envs_and_seeds(tmp_path):
     first = jobs[0]
     assert first.key == "gt_rs/Pendulum/base/seed0" and first.run_dir == str((tmp_path / "sweep" / first.key).resolve())
     command = first.command()
-    assert command[1].endswith("recipes/gt_rs/gt_rs.py")
+    assert command[1].endswith("recipes/shooting/shooting.py") and command[2] == "--config-name=gt_rs"
     assert {"env=Pendulum", "seed=0", "total_steps=400", "resume=true", f"run_dir={first.run_dir}"} <= set(command)
 
 

@@ -37,6 +37,16 @@ def test_short_runs_use_their_last_half():
     assert math.isnan(final_performance(RunResults("a", "Pendulum", 0, total_steps=10)))
 
 
+# 100-step episodes returning i**2: a short run counts its last half (episodes 5..9), a long one its last
+# 5000 steps (episodes 1950..1999)
+@pytest.mark.parametrize("total_steps, first", [(1000, 5), (200_000, 1950)])
+def test_the_results_file_and_the_harness_compute_one_metric(total_steps, first):
+    result = synthetic(total_steps, 100, [float(i) ** 2 for i in range(total_steps // 100)])
+    expected = np.mean(np.arange(first, total_steps // 100) ** 2)
+    assert result.final_performance() == final_performance(result) == pytest.approx(expected)
+    assert result.final_performance(300) == final_performance(result, 300)
+
+
 def test_mean_std_over_seeds_ignores_nan_runs():
     assert mean_std([1.0, 3.0, float("nan")]) == (2.0, 1.0, 2)
     mean, std, n = mean_std([])

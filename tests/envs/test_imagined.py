@@ -7,7 +7,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.envs.utils import check_env_specs
 
-from torchrl_mbrl.envs import ENV_NAMES, GroundTruthDynamics, ImaginedEnv, env_spec, make_env
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, ground_truth_dynamics, imagined_env, make_env
 from torchrl_mbrl.modules import EnsembleWorldModel
 
 
@@ -23,18 +23,18 @@ def _start(obs: torch.Tensor) -> TensorDict:
 
 @pytest.mark.parametrize("name", ENV_NAMES)
 def test_check_env_specs_learned(name):
-    check_env_specs(ImaginedEnv(_model(name, propagation="fixed_model"), name, termination="mask"))
+    check_env_specs(imagined_env(_model(name, propagation="fixed_model"), name, termination_handling="mask"))
 
 
 @pytest.mark.parametrize("name", ["Pendulum", "HalfCheetah", "Hopper-ET"])
 def test_check_env_specs_ground_truth(name):
-    check_env_specs(ImaginedEnv(GroundTruthDynamics(name), name))
+    check_env_specs(imagined_env(ground_truth_dynamics(name), name))
 
 
 @pytest.mark.parametrize("propagation", ["expectation", "fixed_model", "random_model", "distribution"])
 @pytest.mark.parametrize("batch", [(6,), (3, 4)])
 def test_rollout_shapes_for_any_batch(propagation, batch):
-    env = ImaginedEnv(_model("HalfCheetah", propagation=propagation, probabilistic=True), "HalfCheetah")
+    env = imagined_env(_model("HalfCheetah", propagation=propagation, probabilistic=True), "HalfCheetah")
     td = env.rollout(7, auto_reset=False, tensordict=env.reset(_start(torch.randn(*batch, 17))))
     assert td.batch_size == (*batch, 7)
     assert td["next", "observation"].shape == (*batch, 7, 17)
@@ -42,7 +42,7 @@ def test_rollout_shapes_for_any_batch(propagation, batch):
 
 
 def test_fixed_model_members_are_kept_for_the_rollout():
-    env = ImaginedEnv(_model("HalfCheetah", propagation="fixed_model"), "HalfCheetah")
+    env = imagined_env(_model("HalfCheetah", propagation="fixed_model"), "HalfCheetah")
     td = env.rollout(5, auto_reset=False, tensordict=env.reset(_start(torch.randn(2, 8, 17))))
     members = td["member_index"]
     assert (members == members[..., :1]).all()
@@ -51,7 +51,7 @@ def test_fixed_model_members_are_kept_for_the_rollout():
 
 def test_fast_path_equals_the_env_rollout():
     for propagation in ("expectation", "fixed_model"):
-        env = ImaginedEnv(_model("Hopper-ET", propagation=propagation), "Hopper-ET", termination="mask")
+        env = imagined_env(_model("Hopper-ET", propagation=propagation), "Hopper-ET", termination_handling="mask")
         obs = torch.randn(4, 6, 11)
         actions = torch.rand(4, 6, 9, 3) * 2 - 1
         returns, traj = env.imagine(obs, actions, return_trajectory=True)
@@ -62,7 +62,7 @@ def test_fast_path_equals_the_env_rollout():
 
 
 def test_discounted_returns():
-    env = ImaginedEnv(GroundTruthDynamics("Pendulum"), "Pendulum")
+    env = imagined_env(ground_truth_dynamics("Pendulum"), "Pendulum")
     obs, actions = torch.randn(3, 3), torch.rand(3, 5, 1)
     returns, traj = env.imagine(obs, actions, gamma=0.9, return_trajectory=True)
     weights = 0.9 ** torch.arange(5.0)
@@ -72,7 +72,7 @@ def test_discounted_returns():
 def test_ground_truth_imagination_reproduces_the_real_env():
     env = make_env("Hopper", seed=0)
     real = env.rollout(20)
-    imagined = ImaginedEnv(GroundTruthDynamics("Hopper"), "Hopper")
+    imagined = imagined_env(ground_truth_dynamics("Hopper"), "Hopper")
     returns, traj = imagined.imagine(real[0]["observation"], real["action"], return_trajectory=True)
     torch.testing.assert_close(traj["next", "observation"], real["next", "observation"], atol=1e-4, rtol=1e-4)
     torch.testing.assert_close(returns, real["next", "reward"].sum(), atol=1e-3, rtol=1e-4)
@@ -93,10 +93,10 @@ def _falling_hopper():
 @pytest.mark.parametrize("termination", ["ignore", "mask", "penalty"])
 def test_termination_schemes(termination):
     model, obs = _falling_hopper()
-    env = ImaginedEnv(model, "Hopper-ET", termination=termination, termination_penalty=10.0)
+    env = imagined_env(model, "Hopper-ET", termination_handling=termination, termination_penalty=10.0)
     actions = torch.zeros(2, 6, 3)
     _, traj = env.imagine(obs, actions, return_trajectory=True)
-    free = ImaginedEnv(model, "Hopper-ET")  # "ignore": the plain suite reward at every step
+    free = imagined_env(model, "Hopper-ET")  # "ignore": the plain suite reward at every step
     _, ref = free.imagine(obs, actions, return_trajectory=True)
     reward, ref_reward = traj["next", "reward"][0, :, 0], ref["next", "reward"][0, :, 0]
     terminated = traj["next", "terminated"][0, :, 0]
@@ -117,7 +117,7 @@ def test_termination_schemes(termination):
 
 def test_gradients_flow_to_model_and_policy():
     model = _model("HalfCheetah", probabilistic=True, propagation="fixed_model")
-    env = ImaginedEnv(model, "HalfCheetah")
+    env = imagined_env(model, "HalfCheetah")
     policy_net = torch.nn.Sequential(torch.nn.Linear(17, 6), torch.nn.Tanh())
     policy = TensorDictModule(policy_net, in_keys=["observation"], out_keys=["action"])
     td = env.rollout(5, policy, auto_reset=False, tensordict=env.reset(_start(torch.randn(8, 17))))
@@ -132,17 +132,107 @@ def test_gradients_flow_to_model_and_policy():
 
 def test_argument_less_resets_draw_from_the_start_pool():
     pool = torch.randn(10, 17)
-    env = ImaginedEnv(_model("HalfCheetah"), "HalfCheetah", start_observations=pool, seed=0)
+    env = imagined_env(_model("HalfCheetah"), "HalfCheetah", start_observations=pool, seed=0)
     obs = env.reset(TensorDict(batch_size=[32]))["observation"]
     assert obs.shape == (32, 17)
     assert all(any(torch.equal(o, p) for p in pool) for o in obs)
 
 
 def test_bad_input():
-    with pytest.raises(ValueError, match="unknown termination 'stop'"):
-        ImaginedEnv(_model("Hopper-ET"), "Hopper-ET", termination="stop")
+    with pytest.raises(ValueError, match="unknown termination_handling 'stop'; valid: ignore, mask, penalty"):
+        imagined_env(_model("Hopper-ET"), "Hopper-ET", termination_handling="stop")
     with pytest.raises(ValueError, match="unknown env"):
-        ImaginedEnv(_model("Hopper-ET"), "Hopper-XT")
-    env = ImaginedEnv(_model("Hopper-ET"), "Hopper-ET")
+        imagined_env(_model("Hopper-ET"), "Hopper-XT")
+    env = imagined_env(_model("Hopper-ET"), "Hopper-ET")
     with pytest.raises(ValueError, match="expected actions of shape"):
         env.imagine(torch.zeros(4, 11), torch.zeros(4, 5, 2))
+
+
+# ---- the generic constructor: any model, reward, termination and specs --------------------------------------
+def _pendulum_specs():
+    from torchrl.data import Bounded, Unbounded
+
+    return dict(observation_spec=Unbounded((3,)), action_spec=Bounded(-1.0, 1.0, (1,)))
+
+
+def test_generic_env_takes_a_callable_reward_and_termination():
+    from torchrl_mbrl.envs import ImaginedEnv
+
+    model = ground_truth_dynamics("Pendulum")
+    seen = {}
+
+    def reward(obs, action, next_obs):  # (...) rewards are accepted as well as (..., 1)
+        seen["shapes"] = (obs.shape, action.shape, next_obs.shape)
+        return next_obs[..., 0] - action[..., 0] ** 2
+
+    env = ImaginedEnv(model, reward=reward, termination=lambda next_obs: next_obs[..., 2] > 0.5,
+                      termination_handling="mask", **_pendulum_specs())
+    check_env_specs(env)
+    obs, actions = torch.tensor([[1.0, 0.0, 0.0]]).expand(6, 3), torch.rand(6, 5, 1) * 2 - 1
+    returns, traj = env.imagine(obs, actions, return_trajectory=True)
+    assert seen["shapes"] == ((6, 3), (6, 1), (6, 3))
+    nxt = traj["next", "observation"]
+    expected = nxt[..., 0] - actions[..., 0] ** 2
+    done = (nxt[..., 2] > 0.5).cumsum(-1) > 0
+    alive = torch.cat([torch.ones(6, 1, dtype=torch.bool), ~done[:, :-1]], 1)  # the step into it counts
+    torch.testing.assert_close(returns, (expected * alive).sum(-1))
+
+
+def test_generic_env_takes_a_tensordict_module_reward_over_the_next_observation():
+    from torchrl_mbrl.envs import ImaginedEnv
+
+    module = TensorDictModule(lambda nxt, act: nxt[..., :1] - act, in_keys=[("next", "observation"), "action"], out_keys=["r"])
+    env = ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=module, **_pendulum_specs())
+    td = env.rollout(4, auto_reset=False, tensordict=env.reset(_start(torch.tensor([[0.0, 1.0, 0.0]]).expand(3, 3))))
+    torch.testing.assert_close(td["next", "reward"], td["next", "observation"][..., :1] - td["action"])
+    with pytest.raises(ValueError, match="reads \\['state'\\]"):
+        ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=TensorDictModule(lambda s: s, ["state"], ["r"]), **_pendulum_specs())
+
+
+def test_generic_env_copies_specs_from_a_real_env_and_demands_them():
+    from torchrl.envs import GymEnv
+
+    from torchrl_mbrl.envs import ImaginedEnv
+
+    gym = GymEnv("Pendulum-v1")
+    env = ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=lambda o, a, n: o[..., :1], env=gym)
+    assert torch.equal(env.full_action_spec["action"].space.high, torch.tensor([2.0]))  # Pendulum-v1's torque bound
+    assert env.observation_spec["observation"].shape == (3,)
+    with pytest.raises(ValueError, match="needs its specs"):
+        ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=lambda o, a, n: o[..., :1])
+    with pytest.raises(ValueError, match="predicts no reward"):
+        ImaginedEnv(ground_truth_dynamics("Pendulum"), env=gym)
+    with pytest.raises(ValueError, match="needs a termination function"):
+        ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=lambda o, a, n: o, env=gym, termination_handling="mask")
+
+
+def test_a_learned_reward_head_drives_imagination():
+    """An ensemble that learns the reward with its dynamics: imagined returns from the head match the
+    analytic ones the head was trained on."""
+    from torchrl_mbrl.envs import ImaginedEnv
+    from torchrl_mbrl.trainers import DynamicsTrainer
+
+    torch.manual_seed(0)
+    env = make_env("Pendulum", seed=0)
+    data = torch.cat([env.rollout(200) for _ in range(10)])
+    model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(64, 64), learn_reward=True)
+    assert ("next", "reward") in model.out_keys and model(data[:4].clone())["next", "reward"].shape == (4, 1)
+    DynamicsTrainer(model, epochs=60, batch_size=64, holdout_ratio=0.0, seed=0).fit(data)
+    learned = ImaginedEnv(model, env=env)  # reward=None: the model's head
+    analytic = imagined_env(model, "Pendulum")
+    check_env_specs(learned)
+    obs, actions = data["observation"][:64], torch.rand(64, 10, 1) * 2 - 1
+    r_learned, r_analytic = learned.imagine(obs, actions), analytic.imagine(obs, actions)
+    assert (r_learned - r_analytic).abs().mean() < 0.05 * r_analytic.abs().mean() + 0.5, (r_learned - r_analytic).abs().mean()
+    assert torch.corrcoef(torch.stack([r_learned, r_analytic]))[0, 1] > 0.95
+
+
+def test_members_given_at_reset_or_to_imagine_are_used():
+    env = imagined_env(_model("HalfCheetah", propagation="fixed_model"), "HalfCheetah")
+    members = torch.tensor([3, 3, 0, 1])
+    start = _start(torch.randn(4, 17)).set("member_index", members)
+    assert torch.equal(env.reset(start)["member_index"], members)
+    obs, actions = torch.randn(4, 17), torch.rand(4, 3, 6)
+    same = env.imagine(obs[[0, 0]], actions[[0, 0]], members=torch.tensor([3, 1]))
+    assert not torch.equal(same[0], same[1])  # one start, two members: two predictions
+    torch.testing.assert_close(same[0], env.imagine(obs[[0]], actions[[0]], members=torch.tensor([3]))[0])

@@ -11,8 +11,9 @@ from gymnasium.utils.env_checker import check_env
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
-import torchrl_mbrl.envs as suite
-from torchrl_mbrl.envs import ENV_NAMES, GYMNASIUM_IDS, env_spec, make_env
+import torchrl_mbrl.suite as suite
+from torchrl_mbrl.envs import RewardFunction, TerminationFunction
+from torchrl_mbrl.suite import ENV_NAMES, GYMNASIUM_IDS, env_spec, make_env
 
 ET_ENVS = [n for n in ENV_NAMES if env_spec(n).early_termination]
 NON_ET_ENVS = [n for n in ENV_NAMES if not env_spec(n).early_termination]
@@ -222,7 +223,7 @@ def test_wrong_action_shape_names_the_expected_shape():
     with pytest.raises(ValueError, match=r"\(6,\)"):
         env.step(td)
     with pytest.raises(ValueError, match=r"\(\.\.\., 6\)"):
-        suite.RewardFunction("HalfCheetah")(torch.zeros(17), torch.zeros(3))
+        RewardFunction(env_spec("HalfCheetah"))(torch.zeros(17), torch.zeros(3))
 
 
 # ---- reward and termination as model-side functions -------------------------------------------------------
@@ -231,13 +232,13 @@ def test_reward_is_batched_and_differentiable(name):
     spec = env_spec(name)
     obs = torch.randn(4, 5, spec.observation_dim, requires_grad=True)
     act = torch.rand(4, 5, spec.action_dim, requires_grad=True)
-    reward = suite.RewardFunction(name)(obs, act)
+    reward = RewardFunction(env_spec(name))(obs, act)
     assert reward.shape == (4, 5, 1)
     reward.sum().backward()
     assert torch.isfinite(obs.grad).all() and obs.grad.abs().sum() > 0
     # rewards without an action term (Acrobot, CartPole, MountainCar, InvertedPendulum) leave act.grad unset
     assert act.grad is None or torch.isfinite(act.grad).all()
-    done = suite.TerminationFunction(name)(obs.detach())
+    done = TerminationFunction(env_spec(name))(obs.detach())
     assert done.shape == (4, 5, 1) and done.dtype == torch.bool
 
 
@@ -252,7 +253,7 @@ def test_env_spec_describes_the_formula():
 @pytest.mark.parametrize("name", ENV_NAMES)
 def test_ground_truth_reproduces_real_transitions(name):
     td = random_rollout(make_env(name, seed=7), 30)
-    model = suite.GroundTruthDynamics(name, num_threads=2)
+    model = suite.ground_truth_dynamics(name, num_threads=2)
     predicted = model.predict(td["observation"], td["action"])
     real = td["next", "observation"]
     # rebuilt from float32 observations: agreement to float32 precision; Humanoid's PGS contact forces
@@ -275,7 +276,7 @@ def test_classic_ground_truth_is_differentiable(name):
     td = random_rollout(make_env(name, seed=9), 8)
     obs = td["observation"].clone().requires_grad_(True)
     act = td["action"].clone().requires_grad_(True)
-    nxt = suite.GroundTruthDynamics(name).predict(obs, act)
+    nxt = suite.ground_truth_dynamics(name).predict(obs, act)
     nxt.sum().backward()
     assert torch.isfinite(obs.grad).all() and obs.grad.abs().sum() > 0
     # Acrobot and CartPole discretise the action, so only Pendulum and MountainCar have action gradients
@@ -285,7 +286,7 @@ def test_classic_ground_truth_is_differentiable(name):
 
 def test_ground_truth_rejects_mismatched_batches():
     with pytest.raises(ValueError, match="differ"):
-        suite.GroundTruthDynamics("Hopper").predict(torch.zeros(4, 11), torch.zeros(5, 3))
+        suite.ground_truth_dynamics("Hopper").predict(torch.zeros(4, 11), torch.zeros(5, 3))
 
 
 # ---- physics details from the original code ---------------------------------------------------------------
@@ -363,6 +364,27 @@ def test_gymnasium_check_env(name):
     check_env(env.unwrapped, skip_render_check=True)
     obs, _ = env.reset(seed=0)
     obs2, reward, *_ = env.step(np.zeros(env_spec(name).action_dim, dtype=np.float32))
-    expected = suite.RewardFunction(name)(torch.as_tensor(obs), torch.zeros(env_spec(name).action_dim))
+    expected = RewardFunction(env_spec(name))(torch.as_tensor(obs), torch.zeros(env_spec(name).action_dim))
     assert reward == pytest.approx(expected.item(), abs=1e-5, rel=1e-5)
     env.close()
+
+
+@pytest.mark.parametrize("grace", [0, 7])
+def test_gymnasium_and_torchrl_envs_share_one_step_rule(grace):
+    """The same Episode steps both APIs: identical transitions, termination and grace (scheme E) included."""
+    torchrl_env = make_env("Hopper-ET", termination_grace=grace)
+    torchrl_env._rng = np.random.default_rng(3)  # the Gymnasium env's reset stream, below
+    gym_env = gymnasium.make(GYMNASIUM_IDS["Hopper-ET"], termination_grace=grace).unwrapped
+    obs, _ = gym_env.reset(seed=3)
+    td = torchrl_env.reset()
+    np.testing.assert_array_equal(td["observation"].numpy(), obs)
+    actions = np.random.default_rng(0).uniform(-1, 1, (1000, 3)).astype(np.float32)
+    for t, action in enumerate(actions):
+        obs, reward, terminated, truncated, _ = gym_env.step(action)
+        td = torchrl_env.step(td.set("action", torch.as_tensor(action)))["next"]
+        np.testing.assert_array_equal(td["observation"].numpy(), obs)
+        assert td["reward"].item() == pytest.approx(reward, rel=1e-6, abs=1e-6)
+        assert (td["terminated"].item(), td["truncated"].item()) == (terminated, truncated)
+        if terminated or truncated:
+            break
+    assert terminated and t >= grace  # Hopper falls under random actions within the horizon

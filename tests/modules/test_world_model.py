@@ -129,12 +129,13 @@ def test_logvar_stays_within_its_bounds():
 
 
 def test_autocast_bfloat16_matches_float32():
+    """Precision is the caller's region (ImaginedEnv's autocast); predictions come back in the input's dtype."""
     model = _model(hidden_sizes=(64, 64))
     obs, act = torch.randn(256, OBS), torch.rand(256, ACT)
     ref = model.predict(obs, act)
-    model.autocast = True
-    out = model.predict(obs, act)
-    assert out.dtype == torch.float32
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = model.predict(obs, act)
+    assert out.dtype == torch.float32 and not torch.equal(out, ref)
     torch.testing.assert_close(out, ref, rtol=0.05, atol=0.05)
 
 

@@ -133,3 +133,21 @@ def test_multi_step_gradients_reach_the_model():
     td = _batch((5, 4))
     MultiStepDynamicsLoss(model)(td)["loss_dynamics"].backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.net.parameters())
+
+
+def test_a_reward_head_is_fitted_by_the_same_loss():
+    model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(16,), learn_reward=True)
+    td = TensorDict(observation=torch.randn(2, 8, 3), action=torch.randn(2, 8, 1), batch_size=[2, 8])
+    td["next", "observation"] = td["observation"] + 0.1
+    with pytest.raises(KeyError, match="reward"):
+        DynamicsLoss(model)(td)
+    td["next", "reward"] = td["observation"][..., :1] * 2
+    model.fit_normalizers(*(td.get(k).reshape(-1, td.get(k).shape[-1]) for k in ("observation", "action")),
+                          td["next", "observation"].reshape(-1, 3), td["next", "reward"].reshape(-1, 1))
+    target = model.normalized_target(td["observation"], td["next", "observation"], td["next", "reward"])
+    assert target.shape == (2, 8, 4)  # [delta, reward]
+    mean, _ = model.member_outputs(td["observation"], td["action"])
+    expected = (mean - target).pow(2).mean(dim=(-2, -1)).sum()
+    torch.testing.assert_close(DynamicsLoss(model, loss_type="mse")(td)["loss_dynamics"], expected)
+    with pytest.raises(ValueError, match="fits the dynamics only"):
+        MultiStepDynamicsLoss(model)

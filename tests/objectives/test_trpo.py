@@ -11,7 +11,7 @@ from torchrl.modules import IndependentNormal
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import ValueEstimators
 
-from torchrl_mbrl.envs import GroundTruthDynamics, ImaginedEnv, make_env
+from torchrl_mbrl.suite import ground_truth_dynamics, imagined_env, make_env
 from torchrl_mbrl.modules import gaussian_actor, value_network
 from torchrl_mbrl.objectives import TRPOLoss, conjugate_gradient
 
@@ -119,7 +119,7 @@ def test_trpo_on_a_real_collector_batch_with_gae():
 
 
 def test_trpo_on_imagined_trajectories():
-    env = ImaginedEnv(GroundTruthDynamics("Pendulum"), "Pendulum")
+    env = imagined_env(ground_truth_dynamics("Pendulum"), "Pendulum")
     loss = _loss()
     loss.make_value_estimator(ValueEstimators.GAE, gamma=0.99, lmbda=0.95)
     start = TensorDict(observation=torch.tensor([[1.0, 0.0, 0.0]]).expand(32, 3).clone(), batch_size=[32])

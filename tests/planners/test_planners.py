@@ -4,10 +4,11 @@ from __future__ import annotations
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
 
-from torchrl_mbrl.envs import GroundTruthDynamics, ImaginedEnv
 from torchrl_mbrl.modules import EnsembleWorldModel
 from torchrl_mbrl.planners import CEMOptimizer, MPCPlanner, RandomShootingOptimizer, truncated_normal
+from torchrl_mbrl.suite import ground_truth_dynamics, imagined_env
 
 
 def quadratic(target):
@@ -71,7 +72,7 @@ def test_bad_optimizer_settings():
 
 
 def _pendulum_planner(**kw):
-    env = ImaginedEnv(GroundTruthDynamics("Pendulum"), "Pendulum")
+    env = imagined_env(ground_truth_dynamics("Pendulum"), "Pendulum")
     return MPCPlanner(env, CEMOptimizer(population=64, num_elites=8, iterations=3), horizon=8, seed=0, **kw)
 
 
@@ -83,16 +84,21 @@ def test_planner_batches_start_states_and_clips_actions():
     assert planner._previous.shape == (3, 8, 1)
 
 
-def test_warm_start_shifts_the_previous_solution_and_reset_clears_it():
-    planner = _pendulum_planner()
+def _spy_inits(planner):
     inits = []
     original = planner.optimizer.optimize
 
     def spy(*args, init_mean=None, **kw):
-        inits.append(init_mean)
+        inits.append(None if init_mean is None else init_mean.clone())
         return original(*args, init_mean=init_mean, **kw)
 
     planner.optimizer.optimize = spy
+    return inits
+
+
+def test_warm_start_shifts_the_previous_solution_and_reset_clears_it():
+    planner = _pendulum_planner()
+    inits = _spy_inits(planner)
     td = TensorDict(observation=torch.tensor([[1.0, 0.0, 0.0]]), batch_size=[1])
     planner(td.clone())
     first = planner._previous.clone()
@@ -101,45 +107,84 @@ def test_warm_start_shifts_the_previous_solution_and_reset_clears_it():
     torch.testing.assert_close(inits[1][..., :-1, :], first[..., 1:, :])
     assert (inits[1][..., -1, :] == 0).all()
     planner(td.clone().set("is_init", torch.ones(1, 1, dtype=torch.bool)))  # episode start: no warm start
-    assert inits[2] is None
+    assert (inits[2] == 0).all()  # the centre of the bounds, as a fresh solve
     planner.reset()
     planner(td.clone())
     assert inits[3] is None
+
+
+def test_is_init_resets_only_its_own_row():
+    planner = _pendulum_planner()
+    inits = _spy_inits(planner)
+    obs = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 1.0], [-1.0, 0.0, 2.0]])
+    planner(TensorDict(observation=obs, batch_size=[3]))
+    previous = planner._previous.clone()
+    is_init = torch.tensor([[False], [True], [False]])
+    planner(TensorDict(observation=obs, is_init=is_init, batch_size=[3]))
+    init = inits[1]
+    assert (init[1] == 0).all()  # the row that starts an episode
+    torch.testing.assert_close(init[[0, 2], :-1], previous[[0, 2], 1:])  # the others keep their warm start
+    assert "is_init" in planner.in_keys
 
 
 @pytest.mark.parametrize("propagation", ["fixed_model", "expectation"])
 def test_deduplicated_particles_give_the_full_average(propagation):
     torch.manual_seed(0)
     model = EnsembleWorldModel(3, 1, num_members=5, hidden_sizes=(16,), propagation=propagation)
-    env = ImaginedEnv(model, "Pendulum")
+    env = imagined_env(model, "Pendulum")
     planner = MPCPlanner(env, RandomShootingOptimizer(8), horizon=4, num_particles=20)
     obs = torch.randn(2, 3)
     cands = torch.rand(2, 8, 4, 1) * 2 - 1
     fast = planner._returns(obs, cands)
     full = env.imagine(obs[:, None, None].expand(2, 8, 20, 3), cands[:, :, None].expand(2, 8, 20, 4, 1)).mean(-1)
     torch.testing.assert_close(fast, full)
-    assert planner._dedupe_particles()[0] == (5 if propagation == "fixed_model" else 1)
+    assert model.distinct_particles(20).numel() == (5 if propagation == "fixed_model" else 1)
 
 
-def test_stochastic_particles_are_all_evaluated():
+def test_particles_the_model_cannot_merge_are_all_evaluated():
     model = EnsembleWorldModel(3, 1, num_members=5, hidden_sizes=(16,), propagation="fixed_model", probabilistic=True, sample_aleatoric=True)
-    planner = MPCPlanner(ImaginedEnv(model, "Pendulum"), RandomShootingOptimizer(8), horizon=4, num_particles=20)
-    assert planner._dedupe_particles() is None
+    assert model.distinct_particles(20) is None
+    model.sample_aleatoric = False
+    assert model.distinct_particles(7) is None  # 7 particles over 5 members: candidates meet different members
+    assert model.distinct_particles(3).numel() == 3
+    assert ground_truth_dynamics("Pendulum").distinct_particles(20).numel() == 1
+
+    class Opaque(torch.nn.Module):  # no distinct_particles: nothing is merged
+        def predict(self, observation, action):
+            return observation
+
+    calls = []
+    env = imagined_env(Opaque(), "Pendulum")
+    original = env.imagine
+    env.imagine = lambda obs, actions, **kw: calls.append(obs.shape) or original(obs, actions, **kw)
+    MPCPlanner(env, RandomShootingOptimizer(8), horizon=4, num_particles=6)._returns(torch.randn(2, 3), torch.rand(2, 8, 4, 1))
+    assert calls == [torch.Size([2, 8, 6, 3])]
 
 
-def test_bfloat16_planning_matches_float32_and_restores_the_model():
+def test_bfloat16_planning_is_the_env_setting_and_matches_float32():
     torch.manual_seed(0)
     model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(32,))
-    env = ImaginedEnv(model, "Pendulum")
     obs, cands = torch.randn(4, 3), torch.rand(4, 16, 6, 1) * 2 - 1
-    planner = MPCPlanner(env, RandomShootingOptimizer(16), horizon=6, autocast=True)
-    ref = MPCPlanner(env, RandomShootingOptimizer(16), horizon=6)._returns(obs, cands)
-    model.autocast = True
-    low = planner._returns(obs, cands)
-    model.autocast = False
+    ref = MPCPlanner(imagined_env(model, "Pendulum"), RandomShootingOptimizer(16), horizon=6)._returns(obs, cands)
+    low = MPCPlanner(imagined_env(model, "Pendulum", autocast=True), RandomShootingOptimizer(16), horizon=6)._returns(obs, cands)
+    assert not torch.equal(low, ref)  # autocast really ran
     torch.testing.assert_close(low, ref, rtol=0.05, atol=0.2)
-    planner.plan(obs)
-    assert model.autocast is False  # the planner's setting applies only while planning
+
+
+@pytest.mark.parametrize("propagation", ["random_model", "distribution"])
+def test_the_planner_seed_covers_the_models_draws(propagation):
+    model = EnsembleWorldModel(3, 1, num_members=5, hidden_sizes=(16,), probabilistic=True, propagation=propagation,
+                               sample_aleatoric=True)
+    obs = torch.randn(2, 3)
+
+    def plan(seed, global_seed):
+        torch.manual_seed(global_seed)  # the global RNG must not matter
+        planner = MPCPlanner(imagined_env(model, "Pendulum"), CEMOptimizer(32, 4, iterations=2), horizon=4,
+                             num_particles=4, seed=seed)
+        return planner.plan(obs)
+
+    torch.testing.assert_close(plan(0, 1), plan(0, 2), rtol=0, atol=0)
+    assert not torch.equal(plan(0, 1), plan(1, 1))
 
 
 def test_gt_cem_balances_the_pendulum_upright_state():
@@ -148,3 +193,43 @@ def test_gt_cem_balances_the_pendulum_upright_state():
     obs = torch.tensor([[-1.0, 0.0, 0.0]])
     action = planner(TensorDict(observation=obs, batch_size=[1]))["action"]
     assert action.abs().item() < 0.5
+
+
+class PendulumV1(torch.nn.Module):
+    """Gymnasium's Pendulum-v1 physics, written by hand in torch (a user's own model of their own task)."""
+
+    def predict(self, observation, action):
+        cos, sin, thdot = observation.unbind(-1)
+        th, u = torch.atan2(sin, cos), action[..., 0].clamp(-2.0, 2.0)
+        thdot = (thdot + (3 * 10.0 / 2 * torch.sin(th) + 3.0 * u) * 0.05).clamp(-8.0, 8.0)
+        th = th + thdot * 0.05
+        return torch.stack([th.cos(), th.sin(), thdot], -1)
+
+
+def pendulum_v1_cost(observation, action):
+    cos, sin, thdot = observation.unbind(-1)
+    return -(torch.atan2(sin, cos) ** 2 + 0.1 * thdot**2 + 0.001 * action[..., 0].clamp(-2, 2) ** 2).unsqueeze(-1)
+
+
+def test_mpc_swings_up_a_plain_torchrl_gym_env():
+    """MPCPlanner on TorchRL's GymEnv (Gymnasium Pendulum-v1): its own specs (torque in [-2, 2]), a hand-written
+    model and a hand-written reward module; nothing of the MBBL suite."""
+    from torchrl.envs import GymEnv
+
+    from torchrl_mbrl.envs import ImaginedEnv
+
+    gym = GymEnv("Pendulum-v1")
+    reward = TensorDictModule(pendulum_v1_cost, in_keys=["observation", "action"], out_keys=["reward"])
+    planner = MPCPlanner(ImaginedEnv(PendulumV1(), reward=reward, env=gym),
+                         CEMOptimizer(population=100, num_elites=10, iterations=4), horizon=20, seed=0)
+    returns = []
+    for seed in (0, 1):
+        gym.set_seed(seed)
+        planner.reset()
+        td = gym.rollout(200, planner)
+        assert td["action"].abs().max() <= 2.0
+        returns.append(float(td["next", "reward"].sum()))
+    torch.manual_seed(0)
+    random = [float(gym.rollout(200)["next", "reward"].sum()) for _ in range(3)]
+    # random torques score about -1200; swinging up and holding the top about -150 to -400
+    assert min(returns) > -500 and max(random) < -700, (returns, random)

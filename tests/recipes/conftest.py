@@ -2,35 +2,40 @@
 from __future__ import annotations
 
 import importlib.util
-import inspect
 from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
 
-RECIPES = Path(__file__).resolve().parents[2] / "recipes"
+from torchrl_mbrl.bench.config import find_recipes
+from torchrl_mbrl.record import apply_env_overrides, command_line_keys
+
+RECIPES = find_recipes(Path(__file__).resolve().parents[2] / "recipes")
 
 
 def load_recipe(algo: str):
-    spec = importlib.util.spec_from_file_location(f"recipe_{algo}", RECIPES / algo / f"{algo}.py")
+    script = RECIPES[algo].script
+    spec = importlib.util.spec_from_file_location(f"recipe_{script.stem}", script)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
 def compose_config(algo: str, overrides: list[str]):
-    with initialize_config_dir(config_dir=str(RECIPES / algo), version_base=None):
-        return compose(config_name="config", overrides=overrides)
+    """The config the recipe's command line would build: Hydra's composition, then the env overrides of the
+    recipe's folder (which the command line beats)."""
+    recipe = RECIPES[algo]
+    with initialize_config_dir(config_dir=str(recipe.config.parent), version_base=None):
+        cfg = compose(config_name=recipe.config.stem, overrides=overrides)
+    return apply_env_overrides(cfg, recipe.config.parent / "env_overrides.yaml", section=cfg.get("algorithm"),
+                               explicit=command_line_keys(overrides))
 
 
 @pytest.fixture
 def run_recipe(tmp_path):
     def run(algo: str, *overrides: str, run_dir: Path | None = None):
         overrides = [f"run_dir={run_dir or tmp_path / algo}", "progress=false", *overrides]
-        train = load_recipe(algo).train
-        if "cli_overrides" in inspect.signature(train).parameters:  # shooting recipes: the CLI beats env_overrides
-            return train(compose_config(algo, overrides), cli_overrides=overrides)
-        return train(compose_config(algo, overrides))
+        return load_recipe(algo).train(compose_config(algo, overrides))
 
     return run
 

@@ -27,23 +27,25 @@ def test_smoke(run_recipe, tmp_path, algo):
     assert (scalars / "model").exists() == (not algo.startswith("gt"))
 
 
-def test_env_overrides_apply_unless_given_on_the_command_line(recipe_config, tmp_path):
-    import importlib.util
-    from pathlib import Path
-
+def test_env_overrides_apply_unless_given_on_the_command_line(recipe_config):
     from omegaconf import OmegaConf
 
-    here = Path(__file__).resolve().parents[2] / "recipes"
-    spec = importlib.util.spec_from_file_location("shooting", here / "common" / "shooting.py")
-    shooting = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(shooting)
-    cfg = recipe_config("gt_cem", ["env=HalfCheetah"])
-    assert shooting.apply_env_overrides(cfg, here / "gt_cem", ["env=HalfCheetah"]).horizon == 100
-    cfg = recipe_config("gt_cem", ["env=HalfCheetah", "horizon=7"])
-    assert shooting.apply_env_overrides(cfg, here / "gt_cem", ["env=HalfCheetah", "horizon=7"]).horizon == 7
-    cfg = recipe_config("pets_cem", ["env=Reacher"])
-    assert shooting.apply_env_overrides(cfg, here / "pets_cem", ["env=Reacher"]).frames_per_batch == 50
+    assert recipe_config("gt_cem", ["env=HalfCheetah"]).horizon == 100
+    assert recipe_config("gt_cem", ["env=HalfCheetah", "horizon=7"]).horizon == 7
+    assert recipe_config("pets_cem", ["env=Reacher"]).frames_per_batch == 50
+    assert recipe_config("pets_rs", ["env=HalfCheetah"]).horizon == 30  # the variants' sections are separate
     assert OmegaConf.to_container(recipe_config("gt_cem", []))["horizon"] == 30
+
+
+def test_every_variant_runs_one_script_with_its_own_config():
+    from torchrl_mbrl.bench.config import find_recipes
+
+    recipes = find_recipes()
+    family = {name: r for name, r in recipes.items() if r.script.parent.name == "shooting"}
+    assert sorted(family) == ["gt_cem", "gt_rs", "pets_cem", "pets_rs", "rs"]
+    assert {r.script.name for r in family.values()} == {"shooting.py"}
+    assert all(r.defaults()["algorithm"] == name for name, r in family.items())
+    assert recipes["sac"].config_name == "" and recipes["gt_cem"].config_name == "gt_cem"
 
 
 def test_resume_gives_the_same_actions_and_logs(run_recipe, tmp_path, monkeypatch):
@@ -107,3 +109,24 @@ def test_rs_learns_inverted_pendulum(run_recipe):
     )
     assert np.mean(result.episode_returns[:5]) < -150  # random play
     assert np.mean(result.episode_returns[-3:]) > -5.0, result.episode_returns
+
+
+def test_pets_cem_learns_dm_control_cartpole_swingup_with_a_learned_reward(run_recipe):
+    """The components swap: PETS-CEM on TorchRL's DMControlEnv, the reward learned by the ensemble's head.
+
+    cartpole-swingup with PlaNet's action repeat 8 (125 transitions an episode) and planning horizon 12, from
+    the recipe's env_overrides. Random actions score 22-264 (40 episodes; mean about 130). Calibrated on seeds
+    0, 1, 2 with these settings: the last three of 20 episodes averaged 460, 800+ and 500+ (learning set in at
+    episodes 16, 11 and 13), at one torch thread, which the test pins for reproducible numbers."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        result = run_recipe(
+            "pets_cem", "env=dmc/cartpole-swingup", "logger=none", "total_steps=2500", "population=200",
+            "num_elites=20", "cem_iterations=3", "hidden_sizes=[200,200]", "weight_decay=0", "model_epochs=10",
+        )
+    finally:
+        torch.set_num_threads(threads)
+    assert result.config["reward"] == "auto" and result.config["action_repeat"] == 8
+    assert len(result.episode_returns) == 20
+    assert np.mean(result.episode_returns[-3:]) >= 350, result.episode_returns

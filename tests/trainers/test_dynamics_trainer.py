@@ -8,7 +8,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from torchrl_mbrl.envs import GroundTruthDynamics
+from torchrl_mbrl.suite import ground_truth_dynamics
 from torchrl_mbrl.modules import EnsembleWorldModel
 from torchrl_mbrl.trainers import DynamicsTrainer
 
@@ -21,7 +21,7 @@ def pendulum_transitions(n: int, seed: int = 0) -> TensorDict:
     obs = torch.stack([theta.cos(), theta.sin(), thetadot], -1)
     act = torch.rand(n, 1, generator=g) * 2 - 1
     td = TensorDict(observation=obs, action=act, batch_size=[n])
-    td["next", "observation"] = GroundTruthDynamics("Pendulum").predict(obs, act)
+    td["next", "observation"] = ground_truth_dynamics("Pendulum").predict(obs, act)
     return td
 
 
@@ -124,7 +124,7 @@ def test_bad_settings_are_rejected():
 
 
 def test_multi_step_training_on_contiguous_windows():
-    from torchrl_mbrl.envs import make_env
+    from torchrl_mbrl.suite import make_env
     from torchrl_mbrl.objectives import MultiStepDynamicsLoss
 
     env = make_env("Pendulum", seed=0, horizon=50)
@@ -141,3 +141,32 @@ def test_multi_step_training_on_contiguous_windows():
     assert len(result.best_val_mse) == 2
     with pytest.raises(KeyError, match="episode ends"):
         trainer.fit(episodes.exclude(("next", "done")))
+
+
+def test_data_already_on_the_model_device_is_never_moved(monkeypatch):
+    # the rows are indexed where they live; a .to() would be a copy of the whole data set
+    moves = []
+    to = TensorDict.to
+
+    def recording_to(self, *args, **kwargs):
+        moves.append((self.batch_size, args, kwargs))
+        return to(self, *args, **kwargs)
+
+    monkeypatch.setattr(TensorDict, "to", recording_to)
+    model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(8,))
+    DynamicsTrainer(model, epochs=2, seed=0).fit(pendulum_transitions(300))
+    assert moves == []
+
+
+def test_a_replay_buffer_and_its_tensordict_give_the_same_fit():
+    data = pendulum_transitions(300)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(1000))
+    buffer.extend(data)
+    fits = []
+    for source in (data, buffer):
+        torch.manual_seed(0)
+        model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(8,))
+        result = DynamicsTrainer(model, epochs=3, seed=0).fit(source)
+        fits.append((result.train_loss, result.best_val_mse, model.state_dict()))
+    assert fits[0][:2] == fits[1][:2]
+    torch.testing.assert_close(fits[0][2], fits[1][2], rtol=0, atol=0)

@@ -14,9 +14,12 @@ from typing import Any
 
 import yaml
 
-from torchrl_mbrl.envs import ENV_NAMES
+from torchrl_mbrl.suite import ENV_NAMES
 
-__all__ = ["LAUNCHERS", "NOISE_MODES", "SCHEMES", "SweepConfig", "find_recipes_dir", "load_sweep_config", "parse_overrides"]
+__all__ = [
+    "LAUNCHERS", "NOISE_MODES", "SCHEMES", "Recipe", "SweepConfig", "find_recipes", "find_recipes_dir",
+    "load_sweep_config", "parse_overrides",
+]
 
 LAUNCHERS = ("local", "ray", "slurm")
 NOISE_MODES = ("one_at_a_time", "product")
@@ -102,10 +105,13 @@ class SweepConfig:
         return self.jobs or max(1, (os.cpu_count() or 1) // self.threads)
 
     def recipe_names(self) -> list[str]:
-        return sorted(p.name for p in Path(self.recipes_dir).iterdir() if (p / "config.yaml").exists())
+        return sorted(find_recipes(self.recipes_dir))
+
+    def recipe(self, algo: str) -> Recipe:
+        return find_recipes(self.recipes_dir)[algo]
 
     def recipe_defaults(self, algo: str) -> dict[str, Any]:
-        return yaml.safe_load((Path(self.recipes_dir) / algo / "config.yaml").read_text())
+        return self.recipe(algo).defaults()
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -189,6 +195,41 @@ class SweepConfig:
                     if key not in defaults[target]:
                         raise ValueError(f"{target} has no setting {key!r} (overrides.{algo}); "
                                          f"valid: {', '.join(k for k in defaults[target] if k != 'hydra')}")
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """One algorithm's entry point and config: ``recipes/<folder>/<folder>.py`` with either ``config.yaml``
+    (a folder of one algorithm, named after it) or one ``<algo>.yaml`` per algorithm of a family (e.g.
+    ``recipes/shooting/pets_cem.yaml``, run with ``--config-name pets_cem``)."""
+
+    name: str
+    script: Path
+    config: Path
+
+    @property
+    def config_name(self) -> str:
+        """The ``--config-name`` to pass, or ``""`` for a folder's single ``config.yaml``."""
+        return "" if self.config.name == "config.yaml" else self.config.stem
+
+    def defaults(self) -> dict[str, Any]:
+        return yaml.safe_load(self.config.read_text())
+
+
+def find_recipes(path: str | os.PathLike | None = None) -> dict[str, Recipe]:
+    """Every recipe of the recipes folder (:func:`find_recipes_dir`), by algorithm name."""
+    recipes: dict[str, Recipe] = {}
+    for folder in sorted(p for p in find_recipes_dir(path).iterdir() if p.is_dir()):
+        script = folder / f"{folder.name}.py"
+        if not script.exists():
+            continue
+        if (folder / "config.yaml").exists():
+            recipes[folder.name] = Recipe(folder.name, script, folder / "config.yaml")
+            continue
+        for config in sorted(folder.glob("*.yaml")):
+            if config.name != "env_overrides.yaml":
+                recipes[config.stem] = Recipe(config.stem, script, config)
+    return recipes
 
 
 def find_recipes_dir(path: str | os.PathLike | None = None) -> Path:

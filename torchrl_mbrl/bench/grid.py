@@ -39,6 +39,7 @@ class Job:
     axes: dict[str, Any] = field(default_factory=dict)
     settings: dict[str, Any] = field(default_factory=dict)
     recipe: str = ""
+    config_name: str = ""  # the recipe's --config-name (a family's variant), if any
     threads: int = 1
     logger: str = "csv"
     wandb_project: str = "torchrl_mbrl"
@@ -58,7 +59,8 @@ class Job:
                if self.logger == "wandb" else {}),
             **self.settings,
         }
-        return [sys.executable, self.recipe, *(f"{k}={_hydra_value(v)}" for k, v in args.items())]
+        config = [f"--config-name={self.config_name}"] if self.config_name else []
+        return [sys.executable, self.recipe, *config, *(f"{k}={_hydra_value(v)}" for k, v in args.items())]
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -88,7 +90,8 @@ def expand_grid(config: SweepConfig) -> list[Job]:
     """Every job of a validated sweep, in a stable order (algorithm, env, variant, seed)."""
     jobs: dict[str, Job] = {}
     for algo in config.algos:
-        defaults = config.recipe_defaults(algo)
+        recipe = config.recipe(algo)
+        defaults = recipe.defaults()
         fixed = {**(config.overrides.get("all") or {}), **(config.overrides.get(algo) or {})}
         grid_keys = [k for k in config.grid if k in defaults]  # a recipe without a grid key runs once for it
         grid_points = [dict(zip(grid_keys, values)) for values in itertools.product(*(config.grid[k] for k in grid_keys))]
@@ -108,7 +111,7 @@ def expand_grid(config: SweepConfig) -> list[Job]:
                 for seed in config.seed_list:
                     job = Job(
                         algo=algo, env=run_env, seed=seed, total_steps=config.steps_for(algo), run_dir="",
-                        axes=axes, settings=settings, recipe=str(Path(config.recipes_dir) / algo / f"{algo}.py"),
+                        axes=axes, settings=settings, recipe=str(recipe.script), config_name=recipe.config_name,
                         threads=config.threads, logger=config.logger, wandb_project=config.wandb_project,
                         wandb_mode=config.wandb_mode, wandb_group=config.name,
                     )

@@ -3,17 +3,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from torchrl_mbrl.envs import env_spec
-from torchrl_mbrl.record import RunResults
+from torchrl_mbrl.suite import env_spec
+from torchrl_mbrl.record.results import RunResults, final_performance  # the metric is defined with the results
 
 __all__ = ["action_seconds", "final_performance", "learning_curve", "mean_std", "real_time"]
-
-
-def final_performance(result: RunResults, window: int = 5000) -> float:
-    """Mean return of the episodes that ended in the last ``window`` env steps (the paper's metric at
-    ``window=5000``). A run shorter than ``2 * window`` uses its last half, so the metric never reaches back
-    into the first half of a short run."""
-    return result.final_performance(min(window, max(result.total_steps // 2, 1)))
 
 
 def mean_std(values: list[float]) -> tuple[float, float, int]:

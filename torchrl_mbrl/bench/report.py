@@ -27,13 +27,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from torchrl_mbrl.bench.config import SCHEMES, find_recipes_dir
+from torchrl_mbrl.bench.config import SCHEMES, find_recipes
 from torchrl_mbrl.bench.grid import variant_name
 from torchrl_mbrl.bench.jobs import JOB_FILE
 from torchrl_mbrl.bench.metrics import action_seconds, final_performance, learning_curve, mean_std, real_time
-from torchrl_mbrl.envs import ENV_NAMES, env_spec
+from torchrl_mbrl.suite import ENV_NAMES, env_spec
 from torchrl_mbrl.record import RunResults
 
 __all__ = ["RunRecord", "collect_runs", "display_name", "paper_results", "write_report"]
@@ -368,18 +367,17 @@ BOOKKEEPING = {"env", "seed", "total_steps", "run_dir", "resume", "progress", "l
 
 
 def _settings_section(records: list[RunRecord]) -> str:
-    """Per recipe, the settings every one of its runs changed from the recipe's ``config.yaml``."""
+    """Per recipe, the settings every one of its runs changed from the recipe's config."""
     try:
-        recipes = find_recipes_dir()
+        recipes = find_recipes()
     except ValueError:
         return ""
     lines = []
     for algo in _algo_order({r.algo for r in records}):
-        path = recipes / algo / "config.yaml"
         configs = [r.results.config for r in records if r.algo == algo and r.results is not None]
-        if not path.exists() or not configs:
+        if algo not in recipes or not configs:
             continue
-        defaults = yaml.safe_load(path.read_text())
+        defaults = recipes[algo].defaults()
         changed = {k: v for k, v in configs[0].items() if k not in BOOKKEEPING and k in defaults and v != defaults[k]
                    and all(c.get(k) == v for c in configs)}
         if changed:

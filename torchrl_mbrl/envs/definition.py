@@ -4,7 +4,7 @@ A definition is plain data plus array functions. The reward and termination func
 against an array namespace ``xp`` (``numpy`` or ``torch``), so the real environment evaluates them in
 numpy on its own step while planners and model losses evaluate the very same code in torch, batched and
 differentiable. Adding an environment to the suite means writing one :class:`EnvDefinition` in the
-top-level ``envs/`` folder and listing it in ``envs/__init__.py``.
+top-level ``envs/`` folder (the suite, ``torchrl_mbrl.suite``) and listing it in ``envs/registry.py``.
 """
 from __future__ import annotations
 

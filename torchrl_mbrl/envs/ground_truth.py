@@ -1,15 +1,15 @@
-"""The true simulator of every environment as a batched world model (for GT-RS, GT-CEM and iLQG)."""
+"""The true simulator of an environment definition as a batched world model (for GT-RS, GT-CEM and iLQG)."""
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
-from torchrl_mbrl.envs.functional import _check_last_dim, reward_module, termination_module
-from torchrl_mbrl.envs.registry import env_spec
+from torchrl_mbrl.envs.definition import EnvDefinition
+from torchrl_mbrl.envs.functional import check_last_dim
 
-__all__ = ["GroundTruthDynamics", "ground_truth_model"]
+__all__ = ["GroundTruthDynamics"]
 
 
 class GroundTruthDynamics(TensorDictModuleBase):
@@ -22,7 +22,7 @@ class GroundTruthDynamics(TensorDictModuleBase):
     dynamics vectorised in torch and are.
 
     Args:
-        name: an environment of :data:`~torchrl_mbrl.envs.ENV_NAMES`.
+        definition: the environment (the suite's: ``torchrl_mbrl.suite.env_spec(name)``).
         num_threads: MuJoCo rollout threads (default: all cores).
         observation_key / action_key: the entries read.
         next_observation_key: the entry written, ``("next", "observation")`` by default.
@@ -30,7 +30,8 @@ class GroundTruthDynamics(TensorDictModuleBase):
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> model = GroundTruthDynamics("Pendulum")
+        >>> from torchrl_mbrl.suite import env_spec
+        >>> model = GroundTruthDynamics(env_spec("Pendulum"))
         >>> td = TensorDict(observation=torch.tensor([[1.0, 0.0, 0.0]]), action=torch.zeros(1, 1), batch_size=[1])
         >>> model(td)["next", "observation"].shape
         torch.Size([1, 3])
@@ -38,7 +39,7 @@ class GroundTruthDynamics(TensorDictModuleBase):
 
     def __init__(
         self,
-        name: str,
+        definition: EnvDefinition,
         *,
         num_threads: int | None = None,
         observation_key: NestedKey = "observation",
@@ -46,7 +47,7 @@ class GroundTruthDynamics(TensorDictModuleBase):
         next_observation_key: NestedKey = ("next", "observation"),
     ):
         super().__init__()
-        self.definition = env_spec(name)
+        self.definition = definition
         self.simulator = self.definition.make_simulator(num_threads=num_threads)
         self.in_keys = [observation_key, action_key]
         self.out_keys = [next_observation_key]
@@ -54,8 +55,8 @@ class GroundTruthDynamics(TensorDictModuleBase):
     def predict(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """``(..., obs_dim), (..., action_dim) -> (..., obs_dim)``; the leading dimensions must match."""
         d = self.definition
-        _check_last_dim(observation, d.observation_dim, "observation", d.name)
-        _check_last_dim(action, d.action_dim, "action", d.name)
+        check_last_dim(observation, d.observation_dim, "observation", d.name)
+        check_last_dim(action, d.action_dim, "action", d.name)
         if observation.shape[:-1] != action.shape[:-1]:
             raise ValueError(
                 f"{d.name}: observation batch {tuple(observation.shape[:-1])} and action batch "
@@ -71,21 +72,13 @@ class GroundTruthDynamics(TensorDictModuleBase):
             nxt = self.simulator.predict(obs, act)
         return nxt.reshape(*lead, d.observation_dim)
 
+    def distinct_particles(self, num_particles: int) -> torch.Tensor:
+        """The simulator is deterministic: particles of one candidate all repeat the first (see
+        :meth:`~torchrl_mbrl.modules.EnsembleWorldModel.distinct_particles` for the contract)."""
+        return torch.ones(1)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs_key, act_key = self.in_keys
         tensordict.set(self.out_keys[0], self.predict(tensordict.get(obs_key), tensordict.get(act_key)))
         return tensordict
 
-
-def ground_truth_model(name: str, *, num_threads: int | None = None) -> TensorDictSequential:
-    """Reward, true dynamics and termination in the layout of a collected transition.
-
-    Reads ``"observation"`` and ``"action"``; writes ``("next", "reward")`` (from the start observation),
-    ``("next", "observation")`` and ``("next", "terminated")``, the same entries a learned world model
-    writes, so planners run on true or learned dynamics alike.
-    """
-    return TensorDictSequential(
-        reward_module(name, reward_key=("next", "reward")),
-        GroundTruthDynamics(name, num_threads=num_threads),
-        termination_module(name, observation_key=("next", "observation"), terminated_key=("next", "terminated")),
-    )

@@ -1,38 +1,55 @@
-"""Imagined rollouts: a TorchRL env over any dynamics model plus the suite's reward and termination."""
+"""Imagined rollouts: a TorchRL env over any dynamics model, with a reward, an optional termination and specs.
+
+The dynamics-model contract (learned ensembles, the true simulator, or any module of the user's):
+
+* ``predict(observation, action) -> next_observation`` over matching leading batch dimensions; it may also
+  accept the keywords ``members`` (one member index per row), ``generator`` (a ``torch.Generator`` for its
+  random draws) and ``return_reward`` (then it returns ``(next_observation, reward)``; a model that sets
+  ``learns_reward = True`` must accept it);
+* optionally ``assign_members(batch_shape, device=...)``: a member per row, drawn at reset and kept for the
+  whole rollout (TS-inf);
+* optionally ``distinct_particles(num_particles)``: the weights of the particles that differ when
+  particles repeat each other (see :meth:`~torchrl_mbrl.modules.EnsembleWorldModel.distinct_particles`),
+  or ``None``; planners use it to evaluate each distinct particle once.
+"""
 from __future__ import annotations
 
 import inspect
+from collections.abc import Callable
 from typing import Literal, get_args
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.data import Bounded, Categorical, Composite, TensorSpec, Unbounded
+from torchrl.envs import EnvBase
 from torchrl.envs.model_based import ModelBasedEnvBase
-
-from torchrl_mbrl.envs.functional import RewardFunction, TerminationFunction
-from torchrl_mbrl.envs.registry import env_spec
 
 __all__ = ["TERMINATION_HANDLING", "ImaginedEnv", "TerminationHandling"]
 
 TerminationHandling = Literal["ignore", "mask", "penalty"]
 TERMINATION_HANDLING: tuple[str, ...] = get_args(TerminationHandling)
 
+RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+TerminationFn = Callable[[torch.Tensor], torch.Tensor]
+
 
 class ImaginedEnv(ModelBasedEnvBase):
-    """Rollouts of a dynamics model, rewarded and terminated exactly as suite environment ``name``.
+    """Rollouts of a dynamics model (the contract above), rewarded and terminated by the given functions.
 
-    ``model`` is anything with ``predict(observation, action) -> next_observation`` over leading batch
-    dimensions: a learned :class:`~torchrl_mbrl.modules.EnsembleWorldModel` or the true simulator,
-    :class:`~torchrl_mbrl.envs.GroundTruthDynamics`. Models with ``assign_members`` (the ensemble) get a
-    per-row ``"member_index"`` at reset, carried through the rollout (TS-inf).
+    ``reward`` is one of:
 
-    The env is unbatched, so it takes any batch (population x particles): reset it with a TensorDict of
-    start observations, e.g. ``env.reset(TensorDict(observation=obs, batch_size=obs.shape[:-1]))``. Without
-    one, starts are drawn from ``start_observations`` (or zeros). Rollouts run the full ``max_steps`` for
-    every row (finished rows are never reset) and are differentiable end to end.
+    * a callable ``reward(observation, action, next_observation) -> (..., 1) or (...)``, e.g. the suite's
+      :class:`~torchrl_mbrl.envs.RewardFunction`;
+    * a TensorDictModule reading any of ``observation_key``, ``action_key`` and ``("next", observation_key)``
+      and writing the reward as its first out-key (a module of the user's, or a learned reward model);
+    * ``None``: the model's own reward head (a model with ``learns_reward``, e.g.
+      ``EnsembleWorldModel(..., learn_reward=True)``).
 
-    Early termination in imagination (the paper's appendix schemes; ``termination``):
+    ``termination`` is ``None`` (never), a callable ``termination(next_observation) -> bool`` or a
+    TensorDictModule reading the same keys as a reward module. How it acts on imagined rollouts is
+    ``termination_handling`` (the paper's appendix schemes):
 
     * ``"ignore"``: never terminates (schemes A and D);
     * ``"mask"``: a row is done from the first step whose next observation is terminal; the reward of that
@@ -40,20 +57,34 @@ class ImaginedEnv(ModelBasedEnvBase):
     * ``"penalty"``: never terminates; every step into a terminal observation gets
       ``-termination_penalty`` (scheme B; PETS's ET configs subtract the alive bonus, 1).
 
-    :meth:`imagine` is the tensor-level fast path planners use: the same math without TensorDicts.
+    The observation and action specs are copied from a real ``env`` (its ``observation_key`` and action
+    entries, without its batch dimensions) or given as leaf specs. The env is unbatched, so it takes any
+    batch (population x particles): reset it with a TensorDict of start observations, e.g.
+    ``env.reset(TensorDict(observation=obs, batch_size=obs.shape[:-1]))``. Without one, starts are drawn
+    from ``start_observations`` (or zeros). Rollouts run the full ``max_steps`` for every row (finished rows
+    are never reset) and are differentiable end to end. :meth:`imagine` is the tensor-level fast path
+    planners use: the same math without TensorDicts. For the MBBL suite,
+    ``torchrl_mbrl.suite.imagined_env(model, name)`` fills reward, termination and specs from the name.
 
     Args:
         model: the dynamics model.
-        name: the suite env whose reward, termination and specs apply.
-        termination: one of :data:`TERMINATION_HANDLING`.
+        reward / termination: as above.
+        termination_handling: one of :data:`TERMINATION_HANDLING`.
         termination_penalty: the penalty of ``"penalty"``.
+        env: a real env to copy the specs from.
+        observation_spec / action_spec: leaf specs of one observation and one action (instead of ``env``).
         start_observations: ``(M, obs_dim)`` pool that argument-less resets draw from.
-        seed: seeds the draws from ``start_observations``.
+        autocast: run the model under bfloat16 autocast (the one switch for reduced-precision imagination:
+            planners inherit it).
+        seed: seeds the env's own draws (start observations, and the model's draws in :meth:`rollout`).
         device: where specs and outputs live (default: the model's parameters' device, else CPU).
+        observation_key / action_key / member_key: the entries read and written.
 
     Examples:
-        >>> from torchrl_mbrl.envs import GroundTruthDynamics
-        >>> env = ImaginedEnv(GroundTruthDynamics("Pendulum"), "Pendulum")
+        >>> from torchrl_mbrl.envs import GroundTruthDynamics, RewardFunction
+        >>> from torchrl_mbrl.suite import env_spec, make_env
+        >>> pendulum = env_spec("Pendulum")
+        >>> env = ImaginedEnv(GroundTruthDynamics(pendulum), reward=RewardFunction(pendulum), env=make_env("Pendulum"))
         >>> start = TensorDict(observation=torch.tensor([[1.0, 0.0, 0.0]]).expand(8, 3), batch_size=[8])
         >>> env.rollout(10, auto_reset=False, tensordict=env.reset(start))["next", "reward"].shape
         torch.Size([8, 10, 1])
@@ -62,49 +93,127 @@ class ImaginedEnv(ModelBasedEnvBase):
     def __init__(
         self,
         model: torch.nn.Module,
-        name: str,
         *,
-        termination: TerminationHandling = "ignore",
+        reward: RewardFn | TensorDictModuleBase | None = None,
+        termination: TerminationFn | TensorDictModuleBase | None = None,
+        termination_handling: TerminationHandling = "ignore",
         termination_penalty: float = 1.0,
+        env: EnvBase | None = None,
+        observation_spec: TensorSpec | None = None,
+        action_spec: TensorSpec | None = None,
         start_observations: torch.Tensor | None = None,
+        autocast: bool = False,
         seed: int | None = None,
         device: torch.device | str | None = None,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         member_key: NestedKey = "member_index",
     ):
-        if termination not in TERMINATION_HANDLING:
-            raise ValueError(f"unknown termination {termination!r}; valid: {', '.join(TERMINATION_HANDLING)}")
+        if termination_handling not in TERMINATION_HANDLING:
+            raise ValueError(
+                f"unknown termination_handling {termination_handling!r}; valid: {', '.join(TERMINATION_HANDLING)}"
+            )
+        if termination is None and termination_handling != "ignore":
+            raise ValueError(f"termination_handling={termination_handling!r} needs a termination function")
         if device is None:
             param = next(iter(model.parameters()), None)
             device = param.device if param is not None else torch.device("cpu")
         super().__init__(model, device=device)
-        self.definition = d = env_spec(name)
-        self.reward_fn = RewardFunction(name)
-        self.termination_fn = TerminationFunction(name)
-        self.termination = termination
-        self.termination_penalty = float(termination_penalty)
-        self._uses_members = hasattr(model, "assign_members")
-        self._takes_members = "members" in inspect.signature(model.predict).parameters
         self._obs_key, self._act_key, self._member_key = observation_key, action_key, member_key
-        if start_observations is not None and start_observations.shape[-1:] != (d.observation_dim,):
+        obs_leaf, act_leaf = self._leaf_specs(env, observation_spec, action_spec)
+        self.observation_dim, self.action_dim = obs_leaf.shape[-1], act_leaf.shape[-1]
+
+        predict = inspect.signature(model.predict).parameters
+        self._predict_kwargs = {k for k in ("members", "generator", "return_reward") if k in predict}
+        self._uses_members = hasattr(model, "assign_members")
+        if reward is None and not getattr(model, "learns_reward", False):
             raise ValueError(
-                f"{name}: start_observations must be (M, {d.observation_dim}), got {tuple(start_observations.shape)}"
+                f"{type(model).__name__} predicts no reward: pass reward= (a callable or a TensorDictModule), "
+                "or a model with a reward head (EnsembleWorldModel(..., learn_reward=True))"
             )
-        self.start_observations = None if start_observations is None else start_observations.reshape(-1, d.observation_dim)
-        self._generator = torch.Generator()
+        self.reward_fn = None if reward is None else self._as_transition_fn(reward, "reward")
+        self.termination_fn = None if termination is None else self._as_transition_fn(termination, "termination")
+        self.termination_handling = termination_handling
+        self.termination_penalty = float(termination_penalty)
+        self.autocast = bool(autocast)
+
+        if start_observations is not None and start_observations.shape[-1:] != (self.observation_dim,):
+            raise ValueError(
+                f"start_observations must be (M, {self.observation_dim}), got {tuple(start_observations.shape)}"
+            )
+        self.start_observations = (
+            None if start_observations is None else start_observations.reshape(-1, self.observation_dim).to(self.device)
+        )
+        self._generator = torch.Generator(device=self.device)
         if seed is not None:
             self._generator.manual_seed(seed)
-        obs_spec = {observation_key: Unbounded((d.observation_dim,), dtype=torch.float32, device=self.device)}
+
+        obs_spec = {observation_key: obs_leaf}
         if self._uses_members:
             obs_spec[member_key] = Unbounded((), dtype=torch.long, device=self.device)
         self.observation_spec = Composite(obs_spec, device=self.device)
-        self.action_spec = Composite(
-            {action_key: Bounded(-1.0, 1.0, (d.action_dim,), dtype=torch.float32, device=self.device)}, device=self.device
-        )
+        self.action_spec = Composite({action_key: act_leaf}, device=self.device)
         self.reward_spec = Unbounded((1,), dtype=torch.float32, device=self.device)
         flag = Categorical(2, (1,), dtype=torch.bool, device=self.device)
         self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), device=self.device)
+
+    # ---- construction -------------------------------------------------------------------------------------
+    def _leaf_specs(self, env, observation_spec, action_spec) -> tuple[TensorSpec, TensorSpec]:
+        """One observation's and one action's spec, on this env's device, without the source's batch dims."""
+        if env is not None:
+            if observation_spec is not None or action_spec is not None:
+                raise ValueError("pass either env= or observation_spec= / action_spec=, not both")
+            dims = len(env.batch_size)
+            observation_spec = env.observation_spec[self._obs_key]
+            action_spec = env.full_action_spec[self._act_key]
+        elif observation_spec is None or action_spec is None:
+            raise ValueError("the imagined env needs its specs: pass env= (a real env to copy them from) or "
+                             "both observation_spec= and action_spec=")
+        else:
+            dims = 0
+
+        def strip(spec: TensorSpec) -> TensorSpec:
+            shape, kind = spec.shape[dims:], spec.dtype
+            if len(shape) != 1:
+                raise ValueError(f"expected flat (dim,) observation and action specs, got shape {tuple(shape)}")
+            if isinstance(spec, Bounded):
+                index = (0,) * dims
+                low, high = spec.space.low[index], spec.space.high[index]
+                return Bounded(low.to(self.device), high.to(self.device), shape, dtype=kind, device=self.device)
+            return Unbounded(shape, dtype=kind, device=self.device)
+
+        return strip(observation_spec), strip(action_spec)
+
+    def _as_transition_fn(self, fn, what: str) -> Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]:
+        """``(obs, action, next_obs) -> tensor`` from a callable or a TensorDictModule over those keys."""
+        keys = {self._obs_key: 0, self._act_key: 1, ("next", self._obs_key): 2}
+        if isinstance(fn, TensorDictModuleBase):
+            unknown = [k for k in fn.in_keys if k not in keys]
+            if unknown:
+                raise ValueError(
+                    f"the {what} module reads {unknown}; an imagined transition has {list(keys)}"
+                )
+            slots = [keys[k] for k in fn.in_keys]
+            if isinstance(fn, TensorDictModule) and not isinstance(fn.module, TensorDictModuleBase):
+                inner = fn.module  # tensor-level: skip building a TensorDict at every imagined step
+
+                def call(*tensors):
+                    out = inner(*(tensors[i] for i in slots))
+                    return out[0] if isinstance(out, tuple) else out
+
+                return call
+            in_keys, out_key = list(fn.in_keys), fn.out_keys[0]
+
+            def call_td(*tensors):
+                td = TensorDict({k: tensors[i] for k, i in zip(in_keys, slots)}, batch_size=tensors[0].shape[:-1])
+                return fn(td).get(out_key)
+
+            return call_td
+        if not callable(fn):
+            raise TypeError(f"{what} must be a callable or a TensorDictModule, got {type(fn).__name__}")
+        if what == "termination":
+            return lambda obs, action, next_obs: fn(next_obs)
+        return fn
 
     # ---- the TorchRL contract -----------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -114,7 +223,10 @@ class ImaginedEnv(ModelBasedEnvBase):
             obs = self._draw_starts(batch)
         out = TensorDict({self._obs_key: obs.to(self.device)}, batch_size=batch, device=self.device)
         if self._uses_members:
-            out.set(self._member_key, self.world_model.assign_members(batch, device=self.device))
+            members = None if tensordict is None else tensordict.get(self._member_key, None)
+            if members is None:
+                members = self.world_model.assign_members(batch, device=self.device)
+            out.set(self._member_key, members)
         zeros = torch.zeros((*batch, 1), dtype=torch.bool, device=self.device)
         out.update({"done": zeros, "terminated": zeros.clone(), "truncated": zeros.clone()})
         return out
@@ -124,7 +236,8 @@ class ImaginedEnv(ModelBasedEnvBase):
         action = tensordict.get(self._act_key)
         members = tensordict.get(self._member_key, None) if self._uses_members else None
         prev = tensordict.get("terminated", None)
-        next_obs, reward, terminated = self._transition(obs, action, members, prev)
+        with self._autocast(obs.device):
+            next_obs, reward, terminated = self._transition(obs, action, members, prev, self._generator)
         out = TensorDict(
             {
                 self._obs_key: next_obs,
@@ -158,6 +271,8 @@ class ImaginedEnv(ModelBasedEnvBase):
         actions: torch.Tensor,
         *,
         gamma: float = 1.0,
+        members: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
         return_trajectory: bool = False,
     ) -> torch.Tensor | tuple[torch.Tensor, TensorDict]:
         """Returns of open-loop action sequences from start observations.
@@ -166,6 +281,9 @@ class ImaginedEnv(ModelBasedEnvBase):
             observation: ``(*B, obs_dim)`` start observations.
             actions: ``(*B, H, action_dim)`` action sequences.
             gamma: discount of the summed rewards.
+            members: ``(*B,)`` member of each row for the whole rollout (default: the model's
+                ``assign_members``; models without members ignore it).
+            generator: drives the model's random draws (TS-1 members, aleatoric noise); default the global RNG.
             return_trajectory: also return a TensorDict of batch ``(*B, H)`` with ``observation``,
                 ``("next", "observation")``, ``action``, ``("next", "reward")``, ``("next", "terminated")``.
 
@@ -173,24 +291,24 @@ class ImaginedEnv(ModelBasedEnvBase):
             ``(*B,)`` returns (sum over steps of ``gamma^t r_t`` under the termination handling), and the
             trajectory if asked for.
         """
-        d = self.definition
         batch = observation.shape[:-1]
-        if actions.shape[:-2] != batch or actions.shape[-1] != d.action_dim:
+        if actions.shape[:-2] != batch or actions.shape[-1] != self.action_dim:
             raise ValueError(
-                f"expected actions of shape {(*batch, 'H', d.action_dim)} for observations {tuple(observation.shape)}, "
-                f"got {tuple(actions.shape)}"
+                f"expected actions of shape {(*batch, 'H', self.action_dim)} for observations "
+                f"{tuple(observation.shape)}, got {tuple(actions.shape)}"
             )
-        members = self.world_model.assign_members(batch, device=observation.device) if self._uses_members else None
+        if self._uses_members and members is None:
+            members = self.world_model.assign_members(batch, device=observation.device)
         horizon = actions.shape[-2]
         obs, terminated = observation, None
         returns = observation.new_zeros(batch)
         record = [] if return_trajectory else None
         discount = 1.0
         # one autocast region for the whole horizon, so the weights are cast to bfloat16 once, not per step
-        with torch.autocast(observation.device.type, dtype=torch.bfloat16, enabled=getattr(self.world_model, "autocast", False)):
+        with self._autocast(observation.device):
             for t in range(horizon):
                 action = actions[..., t, :]
-                next_obs, reward, terminated = self._transition(obs, action, members, terminated)
+                next_obs, reward, terminated = self._transition(obs, action, members, terminated, generator)
                 returns = returns + discount * reward.squeeze(-1)
                 discount *= gamma
                 if record is not None:
@@ -206,24 +324,39 @@ class ImaginedEnv(ModelBasedEnvBase):
         return returns, trajectory
 
     # ---- shared math --------------------------------------------------------------------------------------
-    def _transition(self, obs, action, members, prev_terminated):
-        if self._takes_members:
-            next_obs = self.world_model.predict(obs, action, members=members)
-        else:
-            next_obs = self.world_model.predict(obs, action)
-        reward = self.reward_fn(obs, action)
-        if self.termination == "ignore":
+    def _autocast(self, device: torch.device):
+        return torch.autocast(device.type, dtype=torch.bfloat16, enabled=self.autocast)
+
+    def _predict(self, obs, action, members, generator):
+        kwargs = {}
+        if "members" in self._predict_kwargs and members is not None:
+            kwargs["members"] = members
+        if "generator" in self._predict_kwargs and generator is not None:
+            kwargs["generator"] = generator
+        if self.reward_fn is None:
+            return self.world_model.predict(obs, action, return_reward=True, **kwargs)
+        return self.world_model.predict(obs, action, **kwargs), None
+
+    def _transition(self, obs, action, members, prev_terminated, generator):
+        next_obs, reward = self._predict(obs, action, members, generator)
+        if reward is None:
+            reward = self.reward_fn(obs, action, next_obs)
+        reward = reward.to(next_obs.dtype)
+        if reward.shape == next_obs.shape[:-1]:
+            reward = reward.unsqueeze(-1)
+        if self.termination_handling == "ignore":
             return next_obs, reward, torch.zeros(reward.shape, dtype=torch.bool, device=reward.device)
-        hit = self.termination_fn(next_obs)
-        if self.termination == "penalty":
+        hit = self.termination_fn(obs, action, next_obs).to(torch.bool).reshape(reward.shape)
+        if self.termination_handling == "penalty":
             return next_obs, reward - self.termination_penalty * hit.to(reward.dtype), torch.zeros_like(hit)
         if prev_terminated is None:
             return next_obs, reward, hit
         return next_obs, reward * (~prev_terminated).to(reward.dtype), prev_terminated | hit
 
     def _draw_starts(self, batch: torch.Size) -> torch.Tensor:
-        d = self.definition
         if self.start_observations is None:
-            return torch.zeros((*batch, d.observation_dim), device=self.device)
-        idx = torch.randint(self.start_observations.shape[0], tuple(batch), generator=self._generator)
-        return self.start_observations[idx].to(self.device)
+            return torch.zeros((*batch, self.observation_dim), device=self.device)
+        idx = torch.randint(
+            self.start_observations.shape[0], tuple(batch), generator=self._generator, device=self.device
+        )
+        return self.start_observations[idx]

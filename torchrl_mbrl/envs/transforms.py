@@ -1,4 +1,5 @@
-"""Observation and action noise, as in MBBL's noisy-environment study (sigma_o, sigma_a)."""
+"""Observation and action noise, as in MBBL's noisy-environment study (sigma_o, sigma_a), for any TorchRL env;
+and the env state (RNG streams) that checkpoints carry."""
 from __future__ import annotations
 
 from typing import Literal
@@ -6,9 +7,12 @@ from typing import Literal
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
+from torchrl.envs import Compose, EnvBase, TransformedEnv
 from torchrl.envs.transforms import Transform
 
-__all__ = ["ActionNoise", "ObservationNoise", "NOISE_DISTRIBUTIONS"]
+from torchrl_mbrl.seeding import spawn_seeds
+
+__all__ = ["ActionNoise", "ObservationNoise", "NOISE_DISTRIBUTIONS", "add_noise", "check_noise", "env_state_dict", "load_env_state_dict"]
 
 NOISE_DISTRIBUTIONS = ("uniform", "gaussian")
 NoiseDistribution = Literal["uniform", "gaussian"]
@@ -115,3 +119,56 @@ class ObservationNoise(Transform):
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         return tensordict_reset
+
+
+def add_noise(
+    env: EnvBase,
+    *,
+    obs_noise: float = 0.0,
+    action_noise: float = 0.0,
+    noise_distribution: NoiseDistribution = "uniform",
+    seed: int | None = None,
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+) -> EnvBase:
+    """``env`` with :class:`ActionNoise` and :class:`ObservationNoise` (each only if its sigma is > 0), each
+    from its own stream spawned from ``seed``; ``env`` itself if both are 0.
+
+    Raises:
+        ValueError: a negative or non-finite sigma, or an unknown distribution (naming the valid ones).
+    """
+    check_noise(obs_noise=obs_noise, action_noise=action_noise, noise_distribution=noise_distribution)
+    act_seed, obs_seed = (None, None) if seed is None else spawn_seeds(seed, 2)
+    transforms = []
+    if action_noise > 0:
+        transforms.append(ActionNoise(action_noise, noise_distribution, seed=act_seed, action_key=action_key))
+    if obs_noise > 0:
+        transforms.append(ObservationNoise(obs_noise, noise_distribution, seed=obs_seed, observation_key=observation_key))
+    return TransformedEnv(env, Compose(*transforms)) if transforms else env
+
+
+def check_noise(*, obs_noise: float, action_noise: float, noise_distribution: str) -> None:
+    """Raise ``ValueError`` naming a negative or non-finite sigma, or an unknown distribution."""
+    for label, sigma in (("obs_noise", obs_noise), ("action_noise", action_noise)):
+        if not isinstance(sigma, (int, float)) or not sigma >= 0 or sigma == float("inf"):
+            raise ValueError(f"{label} must be a finite number >= 0, got {sigma!r}")
+    if noise_distribution not in NOISE_DISTRIBUTIONS:
+        raise ValueError(f"unknown noise_distribution {noise_distribution!r}; valid: {', '.join(NOISE_DISTRIBUTIONS)}")
+
+
+def env_state_dict(env: EnvBase) -> dict:
+    """The RNG streams of an env (its own ``state_dict()`` and, for a ``TransformedEnv``, its transforms'),
+    so a restored env draws the same initial states and noise as the original from that point on."""
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    state = {"base": base.state_dict()}
+    if isinstance(env, TransformedEnv):
+        state["transform"] = env.transform.state_dict()
+    return state
+
+
+def load_env_state_dict(env: EnvBase, state: dict) -> None:
+    """Restore what :func:`env_state_dict` saved."""
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    base.load_state_dict(state["base"])
+    if "transform" in state:
+        env.transform.load_state_dict(state["transform"])

@@ -10,15 +10,9 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal
 
+from torchrl_mbrl.modules.activations import activation_class
+
 __all__ = ["deterministic_actor", "gaussian_actor", "q_network", "value_network"]
-
-_ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "swish": nn.SiLU, "elu": nn.ELU}
-
-
-def _activation(name: str) -> type[nn.Module]:
-    if name not in _ACTIVATIONS:
-        raise ValueError(f"unknown activation {name!r}; valid: {', '.join(_ACTIVATIONS)}")
-    return _ACTIVATIONS[name]
 
 
 def gaussian_actor(
@@ -43,7 +37,7 @@ def gaussian_actor(
         >>> actor(TensorDict(observation=torch.zeros(5, 3), batch_size=[5]))["action"].shape
         torch.Size([5, 1])
     """
-    act = _activation(activation)
+    act = activation_class(activation)
     if state_dependent_std or squashed:
         head = nn.Sequential(
             MLP(in_features=observation_dim, out_features=2 * action_dim, num_cells=list(hidden_sizes), activation_class=act),
@@ -76,7 +70,7 @@ def deterministic_actor(
 ) -> TensorDictModule:
     """``a = tanh(MLP(o))`` in [-1, 1] (TD3)."""
     net = nn.Sequential(
-        MLP(in_features=observation_dim, out_features=action_dim, num_cells=list(hidden_sizes), activation_class=_activation(activation)),
+        MLP(in_features=observation_dim, out_features=action_dim, num_cells=list(hidden_sizes), activation_class=activation_class(activation)),
         nn.Tanh(),
     )
     return TensorDictModule(net, in_keys=[observation_key], out_keys=[action_key])
@@ -101,7 +95,7 @@ def q_network(
     action_key: NestedKey = "action",
 ) -> TensorDictModule:
     """``Q(o, a)``, written to ``state_action_value`` (SAC, TD3)."""
-    net = MLP(in_features=observation_dim + action_dim, out_features=1, num_cells=list(hidden_sizes), activation_class=_activation(activation))
+    net = MLP(in_features=observation_dim + action_dim, out_features=1, num_cells=list(hidden_sizes), activation_class=activation_class(activation))
     return TensorDictModule(_Concat(net), in_keys=[observation_key, action_key], out_keys=["state_action_value"])
 
 
@@ -113,5 +107,5 @@ def value_network(
     observation_key: NestedKey = "observation",
 ) -> TensorDictModule:
     """``V(o)``, written to ``state_value`` (PPO, TRPO)."""
-    net = MLP(in_features=observation_dim, out_features=1, num_cells=list(hidden_sizes), activation_class=_activation(activation))
+    net = MLP(in_features=observation_dim, out_features=1, num_cells=list(hidden_sizes), activation_class=activation_class(activation))
     return TensorDictModule(net, in_keys=[observation_key], out_keys=["state_value"])

@@ -7,18 +7,10 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-__all__ = ["ACTIVATIONS", "EnsembleLinear", "EnsembleMLP"]
+from torchrl_mbrl.modules import activations
+from torchrl_mbrl.modules.activations import ACTIVATIONS
 
-# name -> f(x, inplace); in-place activations skip an allocation per layer at inference, several
-# times cheaper than the out-of-place op on CPU for planner-sized batches
-ACTIVATIONS = {
-    "relu": lambda x, inplace: nn.functional.relu(x, inplace=inplace),
-    "swish": lambda x, inplace: nn.functional.silu(x, inplace=inplace),  # PETS's swish: x * sigmoid(x)
-    "silu": lambda x, inplace: nn.functional.silu(x, inplace=inplace),
-    "tanh": lambda x, inplace: x.tanh_() if inplace else x.tanh(),
-    "elu": lambda x, inplace: nn.functional.elu(x, inplace=inplace),
-    "identity": lambda x, inplace: x,
-}
+__all__ = ["ACTIVATIONS", "EnsembleLinear", "EnsembleMLP"]
 
 
 class EnsembleLinear(nn.Module):
@@ -96,8 +88,7 @@ class EnsembleMLP(nn.Module):
         super().__init__()
         if num_members < 1:
             raise ValueError(f"num_members must be >= 1, got {num_members}")
-        if activation not in ACTIVATIONS:
-            raise ValueError(f"unknown activation {activation!r}; valid: {', '.join(ACTIVATIONS)}")
+        act = activations.activation(activation)  # a bad name fails before any layer is built
         sizes = [in_features, *hidden_sizes]
         n_layers = len(sizes)
         decay = [float(weight_decay)] * n_layers if isinstance(weight_decay, (int, float)) else list(weight_decay)
@@ -113,6 +104,9 @@ class EnsembleMLP(nn.Module):
             EnsembleLinear(num_members, i, o) for i, o in zip(sizes, [*sizes[1:], head])
         )
         self.activation = activation
+        # in-place at inference (no grad) skips an allocation per layer, several times cheaper than the
+        # out-of-place op on CPU for planner-sized batches
+        self.act, self.act_inplace = act, activations.activation(activation, inplace=True)
         if probabilistic:
             self.min_logvar = nn.Parameter(torch.full((num_members, 1, out_features), float(min_logvar)))
             self.max_logvar = nn.Parameter(torch.full((num_members, 1, out_features), float(max_logvar)))
@@ -126,10 +120,9 @@ class EnsembleMLP(nn.Module):
         ``with_logvar=False`` skips the log-variance (returned as None) when only means are needed.
         """
         *hidden, last = self.layers
-        activation = ACTIVATIONS[self.activation]
-        inplace = not torch.is_grad_enabled()
+        activation = self.act if torch.is_grad_enabled() else self.act_inplace
         for layer in hidden:
-            x = activation(layer(x, members), inplace)
+            x = activation(layer(x, members))
         out = last(x, members)
         if not self.probabilistic:
             return out, None

@@ -19,7 +19,7 @@ PROPAGATIONS: tuple[str, ...] = get_args(Propagation)
 
 
 class EnsembleWorldModel(TensorDictModuleBase):
-    """A K-member dynamics ensemble predicting ``o_{t+1} = o_t + delta(o_t, a_t)``.
+    """A K-member dynamics ensemble predicting ``o_{t+1} = o_t + delta(o_t, a_t)`` (and, optionally, ``r_t``).
 
     Members are vectorised over a leading dimension (:class:`EnsembleMLP`); inputs ``[o_t, a_t]`` are
     whitened with statistics fitted from data and the targets ``delta = o_{t+1} - o_t`` are predicted in
@@ -39,8 +39,12 @@ class EnsembleWorldModel(TensorDictModuleBase):
 
     The PETS model classes are ``num_members`` x ``probabilistic``: D (1, False), DE (K, False), P (1, True),
     PE (K, True). ``sample_aleatoric`` draws each member's prediction from its Gaussian (P/PE); off, the
-    member means are used. Prediction runs under bfloat16 autocast when ``autocast=True`` (results in the
-    input's dtype); training always runs in the parameters' dtype.
+    member means are used. Predictions are returned in the input's dtype; reduced precision is the caller's
+    choice (``ImaginedEnv(..., autocast=True)`` runs them under bfloat16 autocast).
+
+    With ``learn_reward=True`` each member has one more output, the reward ``r(o_t, a_t)``, trained with the
+    dynamics loss (whitened like the deltas) and propagated like them; :meth:`predict` then returns it on
+    request and :meth:`forward` writes it to ``reward_key``. This is for tasks with no analytic reward.
 
     Args:
         observation_dim / action_dim: sizes of ``o_t`` and ``a_t``.
@@ -49,9 +53,9 @@ class EnsembleWorldModel(TensorDictModuleBase):
             :class:`EnsembleMLP`.
         propagation: one of :data:`PROPAGATIONS`.
         sample_aleatoric: sample member Gaussians when predicting (probabilistic members only).
-        autocast: bfloat16 autocast for predictions.
+        learn_reward: add a reward head.
         observation_key / action_key: the entries read.
-        next_observation_key: the entry written.
+        next_observation_key / reward_key: the entries written (the reward with ``learn_reward`` only).
         member_key: the entry holding each row's member for ``"fixed_model"`` (read if present).
 
     Examples:
@@ -77,18 +81,21 @@ class EnsembleWorldModel(TensorDictModuleBase):
         max_logvar: float = 0.5,
         propagation: Propagation = "expectation",
         sample_aleatoric: bool = False,
-        autocast: bool = False,
+        learn_reward: bool = False,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         next_observation_key: NestedKey = ("next", "observation"),
+        reward_key: NestedKey = ("next", "reward"),
         member_key: NestedKey = "member_index",
     ):
         super().__init__()
         self.observation_dim, self.action_dim = observation_dim, action_dim
+        self.learns_reward = bool(learn_reward)
+        self.target_dim = observation_dim + int(self.learns_reward)  # [delta, reward]
         self.net = EnsembleMLP(
             num_members,
             observation_dim + action_dim,
-            observation_dim,
+            self.target_dim,
             hidden_sizes=hidden_sizes,
             activation=activation,
             probabilistic=probabilistic,
@@ -97,14 +104,14 @@ class EnsembleWorldModel(TensorDictModuleBase):
             max_logvar=max_logvar,
         )
         self.input_normalizer = Normalizer(observation_dim + action_dim)
-        self.target_normalizer = Normalizer(observation_dim)
+        self.target_normalizer = Normalizer(self.target_dim)
         self.register_buffer("elites", torch.arange(num_members))
         self.propagation = propagation
         self.sample_aleatoric = sample_aleatoric
-        self.autocast = autocast
         self.member_key = member_key
-        self.in_keys = [observation_key, action_key]
-        self.out_keys = [next_observation_key]
+        # the member entry is optional: read for "fixed_model" when present, else assigned
+        self.in_keys = [observation_key, action_key, member_key]
+        self.out_keys = [next_observation_key] + ([reward_key] if self.learns_reward else [])
 
     # ---- configuration ------------------------------------------------------------------------------------
     @property
@@ -140,22 +147,44 @@ class EnsembleWorldModel(TensorDictModuleBase):
 
     # ---- data preparation (shared with the losses) --------------------------------------------------------
     @torch.no_grad()
-    def fit_normalizers(self, observation: torch.Tensor, action: torch.Tensor, next_observation: torch.Tensor) -> None:
-        """Fit input and target whitening on a dataset of transitions."""
+    def fit_normalizers(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        next_observation: torch.Tensor,
+        reward: torch.Tensor | None = None,
+    ) -> None:
+        """Fit input and target whitening on a dataset of transitions (``reward`` with ``learn_reward``)."""
         self.input_normalizer.fit(torch.cat([observation, action], -1))
-        self.target_normalizer.fit(next_observation - observation)
+        self.target_normalizer.fit(self.target(observation, next_observation, reward))
 
     def normalized_input(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         self._check(observation, action)
         return self.input_normalizer(torch.cat([observation, action.to(observation.dtype)], -1))
 
-    def normalized_target(self, observation: torch.Tensor, next_observation: torch.Tensor) -> torch.Tensor:
-        return self.target_normalizer(next_observation - observation)
+    def target(
+        self, observation: torch.Tensor, next_observation: torch.Tensor, reward: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The raw regression target: ``delta`` and, with ``learn_reward``, the reward ``(..., 1)`` after it."""
+        delta = next_observation - observation
+        if not self.learns_reward:
+            return delta
+        if reward is None:
+            raise KeyError("this model learns the reward: its targets need the transitions' rewards")
+        reward = reward.to(delta.dtype)
+        if reward.shape == delta.shape[:-1]:  # accept (...) as well as TorchRL's (..., 1)
+            reward = reward.unsqueeze(-1)
+        return torch.cat([delta, reward], -1)
+
+    def normalized_target(
+        self, observation: torch.Tensor, next_observation: torch.Tensor, reward: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        return self.target_normalizer(self.target(observation, next_observation, reward))
 
     def member_outputs(
         self, observation: torch.Tensor, action: torch.Tensor, members: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Whitened delta mean and log-variance of each member: ``(K or 1, N, d) -> (K, N, obs_dim)``.
+        """Whitened target mean and log-variance of each member: ``(K or 1, N, d) -> (K, N, target_dim)``.
 
         Inputs with a leading member dimension of size K give each member its own rows (bootstrap
         training); inputs of shape ``(N, d)`` are shared by all members.
@@ -174,6 +203,27 @@ class EnsembleWorldModel(TensorDictModuleBase):
         idx = torch.arange(n, device=device if device is not None else self.elites.device) % self.elites.numel()
         return self.elites.to(idx.device)[idx].reshape(tuple(batch_shape))
 
+    def distinct_particles(self, num_particles: int) -> torch.Tensor | None:
+        """Weights of the particles that differ, when the particles of one candidate repeat each other.
+
+        The contract planners rely on: ``num_particles`` particles of one candidate share a start state and
+        an action sequence, form the last batch dimension of what :meth:`assign_members` and :meth:`predict`
+        see, and their mean return is wanted. If predictions are deterministic given the member (no
+        aleatoric sampling; ``"expectation"`` or ``"fixed_model"``), evaluating only the returned number of
+        particles, weighted by the returned weights, gives the same mean. For ``"fixed_model"`` that holds
+        when every candidate's particles meet the same members under the round-robin of
+        :meth:`assign_members`: fewer particles than elites, or a multiple of them. ``None`` otherwise.
+        """
+        if num_particles == 1 or self.sample_aleatoric or self.propagation not in ("expectation", "fixed_model"):
+            return None
+        if self.propagation == "expectation":
+            return torch.ones(1)
+        members = self.elites.numel()
+        if num_particles > members and num_particles % members:
+            return None
+        distinct = min(num_particles, members)
+        return torch.full((distinct,), 1.0 / distinct)
+
     def predict(
         self,
         observation: torch.Tensor,
@@ -181,35 +231,48 @@ class EnsembleWorldModel(TensorDictModuleBase):
         *,
         members: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
-    ) -> torch.Tensor:
-        """``(..., obs_dim), (..., action_dim) -> (..., obs_dim)`` next observations.
+        return_reward: bool = False,
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """``(..., obs_dim), (..., action_dim) -> (..., obs_dim)`` next observations (and ``(..., 1)``
+        rewards with ``return_reward``, for a model with ``learn_reward``).
 
         ``members`` (long, the observation's batch shape) is used by ``"fixed_model"`` (default:
-        :meth:`assign_members`); ``"random_model"`` draws fresh members each call.
+        :meth:`assign_members`); ``"random_model"`` draws fresh members each call, from ``generator``
+        like the aleatoric and moment-matched noise (default: the global RNG).
         """
+        if return_reward and not self.learns_reward:
+            raise ValueError("return_reward=True needs a model built with learn_reward=True")
         self._check(observation, action)
         lead = observation.shape[:-1]
         obs = observation.reshape(-1, self.observation_dim)
         x = self.normalized_input(obs, action.reshape(-1, self.action_dim))
         mode = self.propagation
-        with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=self.autocast):
-            if mode in ("expectation", "distribution"):
-                mean, logvar = self.net(x.unsqueeze(0), self._elite_subset(), with_logvar=self._needs_logvar())
-                delta = self._combine(mean.float(), None if logvar is None else logvar.float(), generator)
-            else:
-                if mode == "random_model":
-                    pick = torch.randint(self.elites.numel(), (obs.shape[0],), device=x.device, generator=generator)
-                    members = self.elites[pick]
-                elif members is None:
-                    members = self.assign_members((obs.shape[0],), device=x.device)
-                delta = self._grouped(x, members.reshape(-1), generator)
-        next_obs = obs + self.target_normalizer.inverse(delta.to(obs.dtype))
-        return next_obs.reshape(*lead, self.observation_dim)
+        if mode in ("expectation", "distribution"):
+            mean, logvar = self.net(x.unsqueeze(0), self._elite_subset(), with_logvar=self._needs_logvar())
+            out = self._combine(mean.float(), None if logvar is None else logvar.float(), generator)
+        else:
+            if mode == "random_model":
+                pick = torch.randint(self.elites.numel(), (obs.shape[0],), device=x.device, generator=generator)
+                members = self.elites[pick]
+            elif members is None:
+                members = self.assign_members((obs.shape[0],), device=x.device)
+            out = self._grouped(x, members.reshape(-1), generator)
+        out = self.target_normalizer.inverse(out.to(obs.dtype))
+        next_obs = (obs + out[:, : self.observation_dim]).reshape(*lead, self.observation_dim)
+        if return_reward:
+            return next_obs, out[:, self.observation_dim :].reshape(*lead, 1)
+        return next_obs
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        obs_key, act_key = self.in_keys
-        members = tensordict.get(self.member_key, None) if self.propagation == "fixed_model" else None
-        tensordict.set(self.out_keys[0], self.predict(tensordict.get(obs_key), tensordict.get(act_key), members=members))
+        obs_key, act_key, member_key = self.in_keys
+        members = tensordict.get(member_key, None) if self.propagation == "fixed_model" else None
+        obs, act = tensordict.get(obs_key), tensordict.get(act_key)
+        if self.learns_reward:
+            next_obs, reward = self.predict(obs, act, members=members, return_reward=True)
+            tensordict.set(self.out_keys[1], reward)
+        else:
+            next_obs = self.predict(obs, act, members=members)
+        tensordict.set(self.out_keys[0], next_obs)
         return tensordict
 
     # ---- internals ----------------------------------------------------------------------------------------

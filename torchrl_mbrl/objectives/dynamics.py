@@ -41,6 +41,9 @@ class DynamicsLoss(LossModule):
     and dimensions and summed over members. A batch of shape ``(K, N)`` (K = members) gives each member
     its own rows, as bootstrap training needs; any other batch is shared by all members.
 
+    A model with a reward head (``learn_reward=True``) fits the reward of each transition as one more
+    whitened target dimension, in the same loss.
+
     Returns a TensorDict with ``loss_dynamics``, ``loss_weight_decay``, ``loss_logvar_bounds``
     (probabilistic only) to be summed, and the detached diagnostic ``mse`` (mean over members).
 
@@ -61,11 +64,13 @@ class DynamicsLoss(LossModule):
 
     @dataclass
     class _AcceptedKeys:
-        """Entries read. ``observation``, ``action``: the transition's start; ``next_observation``: where it ended."""
+        """Entries read. ``observation``, ``action``: the transition's start; ``next_observation``: where it
+        ended; ``reward``: its reward (read only for a model with a reward head)."""
 
         observation: NestedKey = "observation"
         action: NestedKey = "action"
         next_observation: NestedKey = ("next", "observation")
+        reward: NestedKey = ("next", "reward")
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -93,7 +98,8 @@ class DynamicsLoss(LossModule):
         keys = self.tensor_keys
         obs = _get(tensordict, keys.observation)
         act = _get(tensordict, keys.action)
-        target = self.model.normalized_target(obs, _get(tensordict, keys.next_observation))
+        reward = _get(tensordict, keys.reward) if self.model.learns_reward else None
+        target = self.model.normalized_target(obs, _get(tensordict, keys.next_observation), reward)
         if not _per_member(tensordict, self.model, time_dims=0):
             obs, act, target = (t.reshape(-1, t.shape[-1]) for t in (obs, act, target))
         mean, logvar = self.model.member_outputs(obs, act)
@@ -150,6 +156,8 @@ class MultiStepDynamicsLoss(LossModule):
 
     def __init__(self, model: EnsembleWorldModel, *, logvar_bound_coeff: float = 0.01):
         super().__init__()
+        if model.learns_reward:
+            raise ValueError("MultiStepDynamicsLoss fits the dynamics only; train a model with a reward head with DynamicsLoss")
         self.model = model
         self.logvar_bound_coeff = logvar_bound_coeff
 

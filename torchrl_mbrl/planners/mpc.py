@@ -21,13 +21,14 @@ class MPCPlanner(TensorDictModuleBase):
     CEM) is separate and knows nothing about models. Any batch of observations is planned in one call
     (several environments at once). With ``warm_start`` the previous solution, shifted by one step (the new
     last step at the centre of the bounds), seeds the next solve; :meth:`reset` clears it (call it at
-    every episode start, or let an ``"is_init"`` entry, as written by TorchRL's ``InitTracker``, do it).
+    every episode start), and an ``"is_init"`` entry, as written by TorchRL's ``InitTracker``, clears it for
+    the rows that start an episode.
 
-    Particles whose predictions are deterministic given their ensemble member (``"fixed_model"`` without
-    aleatoric sampling, or any deterministic model) repeat each other: the planner then evaluates each
-    distinct (candidate, member) pair once and weights it by its particle count, which gives the same
-    averaged return at a fraction of the cost (for TS-inf when the particle count is below or a multiple
-    of the number of elites, so every candidate's particles meet the same members).
+    When the model says its particles repeat each other (its ``distinct_particles``, e.g. an ensemble's
+    ``"fixed_model"`` without aleatoric sampling, or the true simulator), the planner evaluates each
+    distinct particle once, weighted, which gives the same averaged return at a fraction of the cost.
+    Every random draw of a plan (the optimiser's samples and the model's TS-1 members and noise) comes from
+    the planner's generator, so ``seed`` fixes planning. Reduced precision is the env's ``autocast``.
 
     Args:
         env: the imagined env (learned or ground-truth model).
@@ -35,14 +36,14 @@ class MPCPlanner(TensorDictModuleBase):
         horizon: planning horizon H.
         num_particles: particles per candidate.
         warm_start: shift-and-reuse the previous solution (CEM).
-        autocast: bfloat16 autocast for the model during planning (None: leave the model's setting).
-        seed: seeds the planner's sampling.
+        seed: seeds the planner's generator (``None``: the global RNG).
         observation_key / action_key: the entries read and written.
+        is_init_key: the (optional) entry flagging the rows that start an episode.
 
     Examples:
         >>> from tensordict import TensorDict
-        >>> from torchrl_mbrl.envs import GroundTruthDynamics
-        >>> env = ImaginedEnv(GroundTruthDynamics("Pendulum"), "Pendulum")
+        >>> from torchrl_mbrl.suite import ground_truth_dynamics, imagined_env
+        >>> env = imagined_env(ground_truth_dynamics("Pendulum"), "Pendulum")
         >>> planner = MPCPlanner(env, CEMOptimizer(population=100, num_elites=10), horizon=10)
         >>> planner(TensorDict(observation=torch.tensor([[1.0, 0.0, 0.0]]), batch_size=[1]))["action"].shape
         torch.Size([1, 1])
@@ -56,10 +57,10 @@ class MPCPlanner(TensorDictModuleBase):
         horizon: int = 30,
         num_particles: int = 1,
         warm_start: bool = True,
-        autocast: bool | None = None,
         seed: int | None = None,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
+        is_init_key: NestedKey = "is_init",
     ):
         super().__init__()
         if horizon < 1 or num_particles < 1:
@@ -67,8 +68,10 @@ class MPCPlanner(TensorDictModuleBase):
         self.env = env
         self.optimizer = optimizer
         self.horizon, self.num_particles = horizon, num_particles
-        self.warm_start, self.autocast = warm_start, autocast
+        self.warm_start = warm_start
         spec = env.action_spec[env.action_keys[0]] if hasattr(env.action_spec, "keys") else env.action_spec
+        if not hasattr(spec, "space") or not hasattr(spec.space, "low"):
+            raise ValueError(f"the planner samples within the action bounds: the env's action spec must be Bounded, got {type(spec).__name__}")
         self.register_buffer("low", spec.space.low.clone().float())
         self.register_buffer("high", spec.space.high.clone().float())
         self.action_dim = self.low.shape[-1]
@@ -77,7 +80,7 @@ class MPCPlanner(TensorDictModuleBase):
             self.generator = torch.Generator(device=self.low.device)
             self.generator.manual_seed(seed)
         self._previous: torch.Tensor | None = None
-        self.in_keys = [observation_key]
+        self.in_keys = [observation_key, is_init_key]  # is_init is optional
         self.out_keys = [action_key]
 
     def get_extra_state(self) -> dict:  # the sampling stream and warm start travel with state_dict()
@@ -93,68 +96,55 @@ class MPCPlanner(TensorDictModuleBase):
         self._previous = None
 
     # ---- the objective ------------------------------------------------------------------------------------
-    def _dedupe_particles(self) -> tuple[int, torch.Tensor] | None:
-        """(distinct particles, their weights) when particles repeat each other, else None."""
-        model = self.env.world_model
+    def _distinct_particles(self) -> torch.Tensor | None:
+        """The model's weights of distinct particles (its documented contract), or None: evaluate all."""
         if self.num_particles == 1:
             return None
-        if not hasattr(model, "assign_members"):  # deterministic simulator: every particle is the same
-            return 1, torch.ones(1)
-        if model.sample_aleatoric or model.propagation not in ("expectation", "fixed_model"):
-            return None
-        if model.propagation == "expectation":
-            return 1, torch.ones(1)
-        # fixed_model: the flattened row r follows member r mod E (assign_members), so every candidate's
-        # particles hit the same members only when P < E or E divides P
-        members = model.elites.numel()
-        if self.num_particles > members and self.num_particles % members:
-            return None
-        distinct = min(self.num_particles, members)
-        return distinct, torch.full((distinct,), 1.0 / distinct)
+        distinct = getattr(self.env.world_model, "distinct_particles", None)
+        return distinct(self.num_particles) if distinct is not None else None
 
     def _returns(self, observation: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
-        """``(*B, D)``, ``(*B, N, H, A) -> (*B, N)`` mean imagined return over particles."""
+        """``(*B, D)``, ``(*B, N, H, A) -> (*B, N)`` mean imagined return over particles (the last batch
+        dimension of the imagined rollouts, as ``distinct_particles`` expects)."""
         n = candidates.shape[-3]
-        dedupe = self._dedupe_particles()
-        particles = self.num_particles if dedupe is None else dedupe[0]
+        weights = self._distinct_particles()
+        particles = self.num_particles if weights is None else weights.numel()
         lead = observation.shape[:-1]
         obs = observation[..., None, None, :].expand(*lead, n, particles, observation.shape[-1])
         actions = candidates.unsqueeze(-3).expand(*lead, n, particles, *candidates.shape[-2:])
-        returns = self.env.imagine(obs, actions)  # (*B, N, P)
-        if dedupe is None:
+        returns = self.env.imagine(obs, actions, generator=self.generator)  # (*B, N, P)
+        if weights is None:
             return returns.mean(-1)
-        return (returns * dedupe[1].to(returns)).sum(-1)
+        return (returns * weights.to(returns)).sum(-1)
 
     # ---- acting -------------------------------------------------------------------------------------------
     @torch.no_grad()
-    def plan(self, observation: torch.Tensor) -> torch.Tensor:
-        """The optimised sequence ``(*B, H, A)`` for observations ``(*B, D)`` (updates the warm start)."""
+    def plan(self, observation: torch.Tensor, *, new_episode: torch.Tensor | None = None) -> torch.Tensor:
+        """The optimised sequence ``(*B, H, A)`` for observations ``(*B, D)`` (updates the warm start).
+
+        ``new_episode`` (bool, ``(*B,)``) marks rows whose warm start is dropped: they start from the
+        centre of the bounds, the other rows from their shifted previous solution."""
         batch = observation.shape[:-1]
         init = None
         if self.warm_start and self._previous is not None and self._previous.shape[:-2] == batch:
             centre = ((self.low + self.high) / 2).expand(*batch, 1, self.action_dim)
             init = torch.cat([self._previous[..., 1:, :], centre], -2)
-        model = self.env.world_model
-        previous_autocast = getattr(model, "autocast", None)
-        if self.autocast is not None and previous_autocast is not None:
-            model.autocast = self.autocast
-        try:
-            solution = self.optimizer.optimize(
-                lambda candidates: self._returns(observation, candidates), tuple(batch), self.horizon,
-                self.action_dim, self.low, self.high, init_mean=init, generator=self.generator,
-                device=observation.device,
-            )
-        finally:
-            if self.autocast is not None and previous_autocast is not None:
-                model.autocast = previous_autocast
+            if new_episode is not None:
+                fresh = new_episode.reshape(*batch, 1, 1).to(init.device)
+                init = torch.where(fresh, centre.expand_as(init), init)
+        solution = self.optimizer.optimize(
+            lambda candidates: self._returns(observation, candidates), tuple(batch), self.horizon,
+            self.action_dim, self.low, self.high, init_mean=init, generator=self.generator,
+            device=observation.device,
+        )
         self._previous = solution if self.warm_start else None
         return solution
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        is_init = tensordict.get("is_init", None)
-        if is_init is not None and bool(is_init.any()):
-            self.reset()
-        observation = tensordict.get(self.in_keys[0])
-        action = self.plan(observation)[..., 0, :]
+        observation_key, is_init_key = self.in_keys
+        observation = tensordict.get(observation_key)
+        is_init = tensordict.get(is_init_key, None)
+        new_episode = None if is_init is None else is_init.reshape(observation.shape[:-1])
+        action = self.plan(observation, new_episode=new_episode)[..., 0, :]
         tensordict.set(self.out_keys[0], torch.maximum(torch.minimum(action, self.high), self.low))
         return tensordict

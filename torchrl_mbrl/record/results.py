@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RESULTS_FORMAT", "RunResults", "library_versions"]
+__all__ = ["RESULTS_FORMAT", "RunResults", "final_performance", "library_versions"]
 
 RESULTS_FORMAT = "torchrl_mbrl.results/1"
 
@@ -44,8 +44,9 @@ class RunResults:
     holds run-level statistics, e.g. ``action_selection_s`` (mean seconds per action of the policy).
 
     Examples:
-        >>> r = RunResults("sac", "Pendulum", 0, episode_steps=[200, 400, 600], episode_returns=[-10.0, 50.0, 150.0])
-        >>> r.final_performance(window=400)   # episodes ending in the last 400 steps
+        >>> r = RunResults("sac", "Pendulum", 0, total_steps=600, env_steps=600,
+        ...                episode_steps=[200, 400, 600], episode_returns=[-10.0, 50.0, 150.0])
+        >>> r.final_performance(window=400)   # a short run: episodes ending in its last 300 steps
         100.0
     """
 
@@ -71,15 +72,8 @@ class RunResults:
         self.episode_lengths.append(int(length))
 
     def final_performance(self, window: int = 5000) -> float:
-        """The paper's metric: mean return of the episodes that ended in the last ``window`` env steps
-        (the last episode if none did); NaN for a run with no finished episode."""
-        if not self.episode_returns:
-            return float("nan")
-        steps = np.asarray(self.episode_steps)
-        last = max(self.env_steps, int(steps[-1]))
-        mask = steps > last - window
-        returns = np.asarray(self.episode_returns)
-        return float(returns[mask].mean()) if mask.any() else float(returns[-1])
+        """:func:`final_performance` of this run."""
+        return final_performance(self, window)
 
     def truncate(self, env_steps: int) -> None:
         """Drop the episodes recorded after ``env_steps`` (on resume from a checkpoint)."""
@@ -101,3 +95,19 @@ class RunResults:
         if data.get("format") != RESULTS_FORMAT:
             raise ValueError(f"{path}: not a {RESULTS_FORMAT} results file (format {data.get('format')!r})")
         return cls(**data)
+
+
+def final_performance(result: RunResults, window: int = 5000) -> float:
+    """The paper's metric (``window=5000``): mean return of the episodes that ended in the last ``window``
+    env steps (the last episode if none did); NaN for a run with no finished episode.
+
+    A run shorter than ``2 * window`` steps (``total_steps``, its budget) uses its last half, so the metric
+    never reaches back into the first half of a short run."""
+    if not result.episode_returns:
+        return float("nan")
+    window = min(window, max(result.total_steps // 2, 1))
+    steps = np.asarray(result.episode_steps)
+    last = max(result.env_steps, int(steps[-1]))
+    mask = steps > last - window
+    returns = np.asarray(result.episode_returns)
+    return float(returns[mask].mean()) if mask.any() else float(returns[-1])

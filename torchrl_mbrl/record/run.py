@@ -6,7 +6,6 @@ import os
 import random
 import time
 from pathlib import Path
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -16,7 +15,7 @@ from torchrl.envs import EnvBase
 from torchrl.record.loggers import CSVLogger, WandbLogger
 from tqdm.auto import tqdm
 
-from torchrl_mbrl.envs import env_state_dict, load_env_state_dict
+from torchrl_mbrl.envs.transforms import env_state_dict, load_env_state_dict
 
 from torchrl_mbrl.record.results import RunResults, library_versions
 from torchrl_mbrl.record.timing import ActionTimer
@@ -252,9 +251,13 @@ class Run:
                 self._next_checkpoint += self.checkpoint_every
         self.save_results()
 
-    def restore(self, state: dict[str, Any]) -> bool:
+    def restore(self, state: dict[str, Any], collector=None) -> bool:
         """Load the checkpoint into the given objects (same names as saved); False if there is none or
-        resume is off. Values without ``load_state_dict`` are returned through ``state`` (replaced)."""
+        resume is off. Values without ``load_state_dict`` are returned through ``state`` (replaced).
+
+        ``collector`` (a TorchRL collector over the env in ``state``) is reset after the env's RNG streams
+        are restored, since it reset its env on creation, and its ``init_random_frames`` shrink by the steps
+        already taken: the resumed run then continues exactly where the checkpoint left off."""
         if not (self.resume and self.checkpoint_path.exists()):
             if self.resume:
                 log.info("resume requested but %s has no checkpoint: starting afresh", self.dir)
@@ -282,6 +285,9 @@ class Run:
         if self.checkpoint_every:
             self._next_checkpoint = (self.env_steps // self.checkpoint_every + 1) * self.checkpoint_every
         self._truncate_csv_logs(self.env_steps)
+        if collector is not None:
+            collector.reset()
+            collector.init_random_frames = max(0, (collector.init_random_frames or 0) - self.env_steps)
         log.info("resumed %s at env step %d", self.dir, self.env_steps)
         return True
 
@@ -292,27 +298,33 @@ class Run:
             kept = [line for line in lines if line and int(float(line.split(",")[0])) <= step]
             path.write_text("".join(line + "\n" for line in kept))
 
-    # ---- the loop -----------------------------------------------------------------------------------------
-    def loop(self, collector, state: dict[str, Any], on_batch: Callable[[TensorDictBase], dict | None]) -> RunResults:
-        """Drive a recipe: for each collector batch, record it, call ``on_batch`` (the recipe's learning
-        step; the metrics it returns are logged), stop at ``total_steps`` and checkpoint ``state`` when due
-        and at the end. A crash marks the results file ``"failed"`` with the error."""
-        with self:
-            for batch in collector:
-                self.record(batch)
-                metrics = on_batch(batch)
-                if metrics:
-                    self.log(metrics)
-                if self.done:
-                    break
-                if self.checkpoint_due():
-                    self.checkpoint(state)
-            collector.shutdown()
+    # ---- the recipe's loop, whose body the recipe writes ----------------------------------------------------
+    #     with run:
+    #         for batch in collector:
+    #             run.record(batch)                 # env steps, finished episodes, progress
+    #             ...                               # store, fit, update: the algorithm
+    #             run.log(metrics)
+    #             if run.end_of_batch(state):       # checkpoint when due; True once the budget is spent
+    #                 break
+    #         return run.close(collector, state)
+    def end_of_batch(self, state: dict[str, Any]) -> bool:
+        """True once ``total_steps`` env steps are done (stop collecting); otherwise checkpoint ``state``
+        when due and return False."""
+        if self.done:
+            return True
+        if self.checkpoint_due():
             self.checkpoint(state)
+        return False
+
+    def close(self, collector, state: dict[str, Any]) -> RunResults:
+        """Shut the collector down, take the final checkpoint and mark the run finished."""
+        collector.shutdown()
+        self.checkpoint(state)
         return self.finish()
 
     # ---- end ----------------------------------------------------------------------------------------------
     def __enter__(self) -> Run:
+        """A run used as a context marks its results file ``"failed"`` with the error if the body raises."""
         return self
 
     def __exit__(self, exc_type, exc, tb) -> bool:

@@ -59,7 +59,8 @@ class DynamicsTrainer:
             collection order, and windows that cross an episode end are masked by the loss through
             ``done_key``. Windows, not transitions, are split into training and hold-out (overlapping
             windows share transitions); validation scores the first transition of each hold-out window.
-        observation_key / action_key / next_observation_key / done_key: the replay buffer's entries.
+        observation_key / action_key / next_observation_key / reward_key / done_key: the replay buffer's
+            entries (the reward is read for a model with a reward head only).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -94,6 +95,7 @@ class DynamicsTrainer:
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         next_observation_key: NestedKey = ("next", "observation"),
+        reward_key: NestedKey = ("next", "reward"),
         done_key: NestedKey = ("next", "done"),
     ):
         if not 0 <= holdout_ratio < 1:
@@ -121,31 +123,37 @@ class DynamicsTrainer:
         else:
             self.generator.seed()
         self.keys = (observation_key, action_key, next_observation_key)
+        self.reward_key = reward_key if getattr(model, "learns_reward", False) else None
         self.slice_len, self.done_key = slice_len, done_key
         self.total_epochs = 0  # across fits: the logger's x axis
 
     def fit(self, data: TensorDictBase | ReplayBuffer, *, epochs: int | None = None) -> FitResult:
-        """Fit on every transition in ``data`` (a TensorDict of transitions or a replay buffer)."""
+        """Fit on every transition in ``data`` (a TensorDict of transitions or a replay buffer).
+
+        The rows are indexed where ``data`` lives and copied to the model's device only if that differs."""
         rows = self._rows(data)
         n = rows.shape[0] - self.slice_len + 1  # training units: transitions or windows
         if n < 2:
             raise ValueError(f"need at least {self.slice_len + 1} transitions to fit a model, got {rows.shape[0]}")
         model, k = self.model, self.model.num_members
-        perm = torch.randperm(n, generator=self.generator)
+        obs_key, act_key, next_key = self.keys
+        data_device = rows.get(obs_key).device
+        # drawn on CPU from self.generator, so a seed gives the same split on every device
+        perm = torch.randperm(n, generator=self.generator).to(data_device)
         n_val = min(int(n * self.holdout_ratio), self.max_holdout)
         if self.slice_len > 1:
-            windows = perm[n_val:, None] + torch.arange(self.slice_len)
+            windows = perm[n_val:, None] + torch.arange(self.slice_len, device=data_device)
             val, train = rows[perm[:n_val]], rows[windows]  # train: (n_windows, slice_len)
         else:
             val, train = rows[perm[:n_val]], rows[perm[n_val:]]
-        obs_key, act_key, next_key = self.keys
-        model.fit_normalizers(train.get(obs_key), train.get(act_key), train.get(next_key))
+        model.fit_normalizers(train.get(obs_key), train.get(act_key), train.get(next_key), self._reward(train))
         if self.reset_optimizer and not self._custom_optimizer:
             self.optimizer = torch.optim.Adam(model.parameters(), lr=self.lr)
         n_train = train.shape[0]
         member_rows = self.member_rows(n_train)
         device = next(model.parameters()).device
-        train, val = train.to(device), val.to(device)
+        if data_device != device:  # the only copy of the data: none when buffer and model share a device
+            train, val = train.to(device), val.to(device)
 
         result = FitResult(epochs=0)
         best = self._val_mse(val) if n_val else None
@@ -153,10 +161,10 @@ class DynamicsTrainer:
         stale = 0
         for _ in range(epochs if epochs is not None else self.epochs):
             shuffle = torch.argsort(torch.rand(k, n_train, generator=self.generator), dim=1)
-            order = member_rows.gather(1, shuffle)
+            order = member_rows.gather(1, shuffle).to(device)
             total, batches = 0.0, 0
             for start in range(0, n_train, self.batch_size):
-                batch = train[order[:, start : start + self.batch_size].to(device)]  # (K, B) rows
+                batch = train[order[:, start : start + self.batch_size]]  # (K, B) rows
                 losses = self.loss(batch)
                 loss = sum(v for key, v in losses.items() if key.startswith("loss_"))
                 self.optimizer.zero_grad(set_to_none=True)
@@ -214,20 +222,27 @@ class DynamicsTrainer:
 
     # ---- helpers ------------------------------------------------------------------------------------------
     def _rows(self, data: TensorDictBase | ReplayBuffer) -> TensorDictBase:
+        """The transitions of ``data`` as one flat batch, left on the data's device."""
         if isinstance(data, ReplayBuffer):
             data = data[:]
         if self.slice_len == 1:
-            return data.select(*self.keys).reshape(-1).to("cpu")
-        rows = data.select(*self.keys, self.done_key, strict=False).reshape(-1).to("cpu")
+            return data.select(*self._row_keys()).reshape(-1)
+        rows = data.select(*self._row_keys(), self.done_key, strict=False).reshape(-1)
         if self.done_key not in rows.keys(True):
             raise KeyError(f"slice_len > 1 needs the episode ends at {self.done_key!r} in the data")
         return rows
+
+    def _row_keys(self) -> tuple:
+        return self.keys if self.reward_key is None else (*self.keys, self.reward_key)
+
+    def _reward(self, rows: TensorDictBase) -> torch.Tensor | None:
+        return None if self.reward_key is None else rows.get(self.reward_key)
 
     @torch.no_grad()
     def _val_mse(self, val: TensorDictBase) -> torch.Tensor:
         obs_key, act_key, next_key = self.keys
         obs, act = val.get(obs_key), val.get(act_key)
-        target = self.model.normalized_target(obs, val.get(next_key))
+        target = self.model.normalized_target(obs, val.get(next_key), self._reward(val))
         mse = torch.zeros(self.model.num_members, device=obs.device)
         for start in range(0, obs.shape[0], 8192):  # bounded memory for large hold-out sets
             sl = slice(start, start + 8192)

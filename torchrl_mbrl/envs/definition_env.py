@@ -1,4 +1,4 @@
-"""The suite's environments as TorchRL environments."""
+"""A TorchRL env that steps an :class:`~torchrl_mbrl.envs.EnvDefinition`'s simulator directly."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,37 +7,38 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from torchrl_mbrl.envs.registry import env_spec
+from torchrl_mbrl.envs.definition import EnvDefinition
+from torchrl_mbrl.envs.episode import Episode
 
-__all__ = ["MBBLEnv"]
+__all__ = ["DefinitionEnv"]
 
 
-class MBBLEnv(EnvBase):
-    """One environment of the MBBL suite, stepping its simulator directly (no Gymnasium in between).
+class DefinitionEnv(EnvBase):
+    """One environment definition as a TorchRL env (no Gymnasium in between).
 
     The reward of a transition is ``r(o_t, a_t)``, computed from the observation the step starts from (the
     ``"observation"`` entry of the input tensordict, i.e. what the agent saw) and the action, with the same
-    function as :func:`~torchrl_mbrl.envs.reward_module`; it is stored at ``("next", "reward")``. Only the
-    -ET variants terminate (rule checked on the new observation); every episode is truncated at the horizon.
+    function as :class:`~torchrl_mbrl.envs.RewardFunction`; it is stored at ``("next", "reward")``. Only
+    definitions with a termination rule terminate (checked on the new observation); every episode is
+    truncated at the horizon. The step rule is :class:`~torchrl_mbrl.envs.Episode`'s, shared with
+    :class:`~torchrl_mbrl.envs.DefinitionGymnasiumEnv`.
 
     Args:
-        name: an environment of :data:`~torchrl_mbrl.envs.ENV_NAMES`.
+        definition: the environment (the MBBL suite's: ``torchrl_mbrl.suite.env_spec(name)``).
         seed: seeds the initial-state distribution; ``None`` draws fresh entropy.
         device: where the returned tensors live (the simulation runs on the CPU).
-        horizon: transitions per episode, default the environment's.
-        num_threads: threads of the MuJoCo ground-truth model built from this env's simulator.
-        termination_grace: steps an -ET episode goes on after its termination rule first fires (the
-            paper's scheme E, which lets the agent see the dynamics past the boundary); 0 ends it there.
+        horizon / termination_grace / num_threads: see :class:`~torchrl_mbrl.envs.Episode`.
 
     Examples:
-        >>> env = MBBLEnv("CartPole", seed=0)
+        >>> from torchrl_mbrl.suite import env_spec
+        >>> env = DefinitionEnv(env_spec("CartPole"), seed=0)
         >>> env.rollout(3)["next", "reward"].shape
         torch.Size([3, 1])
     """
 
     def __init__(
         self,
-        name: str,
+        definition: EnvDefinition,
         *,
         seed: int | None = None,
         device: torch.device | str = "cpu",
@@ -45,19 +46,10 @@ class MBBLEnv(EnvBase):
         num_threads: int | None = None,
         termination_grace: int = 0,
     ):
-        definition = env_spec(name)
-        if horizon is not None and (not isinstance(horizon, (int, np.integer)) or horizon < 1):
-            raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
-        if not isinstance(termination_grace, (int, np.integer)) or termination_grace < 0:
-            raise ValueError(f"termination_grace must be an integer >= 0, got {termination_grace!r}")
-        if termination_grace and definition.termination is None:
-            raise ValueError(f"termination_grace needs an early-terminating env (an -ET variant); {name} never terminates")
+        episode = Episode(definition, horizon=horizon, termination_grace=termination_grace, num_threads=num_threads)
         super().__init__(device=device, batch_size=torch.Size([]))
         self.definition = definition
-        self.termination_grace = int(termination_grace)
-        self._terminated_at: int | None = None  # the step at which the termination rule first fired
-        self.horizon = int(horizon or definition.horizon)
-        self.simulator = definition.make_simulator(num_threads=num_threads)
+        self.episode = episode
         self._obs_dim, self._act_dim = definition.observation_dim, definition.action_dim
         self.observation_spec = Composite(
             observation=Unbounded((self._obs_dim,), dtype=torch.float32, device=self.device), device=self.device
@@ -67,7 +59,18 @@ class MBBLEnv(EnvBase):
         flag = Categorical(2, (1,), dtype=torch.bool, device=self.device)
         self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), device=self.device)
         self._rng = np.random.default_rng(seed)
-        self._t = 0
+
+    @property
+    def horizon(self) -> int:
+        return self.episode.horizon
+
+    @property
+    def termination_grace(self) -> int:
+        return self.episode.termination_grace
+
+    @property
+    def simulator(self):
+        return self.episode.simulator
 
     def _flags(self, terminated: bool, truncated: bool) -> dict[str, torch.Tensor]:
         flags = torch.tensor([terminated or truncated, terminated, truncated], device=self.device)
@@ -79,31 +82,21 @@ class MBBLEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         self._rng_before_reset = self._rng.bit_generator.state
-        obs = self.simulator.reset(self._rng)
-        self._t = 0
-        self._terminated_at = None
-        observation = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        obs = self.episode.reset(self._rng)
+        observation = torch.as_tensor(obs.copy(), device=self.device)
         return self._output({"observation": observation, **self._flags(False, False)})
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        d = self.definition
         action = tensordict.get("action")
         if action.shape != (self._act_dim,):
-            raise ValueError(f"{d.name}: expected an action of shape ({self._act_dim},), got {tuple(action.shape)}")
-        act = action.detach().cpu().numpy().astype(np.float64)
-        start = tensordict.get("observation").detach().cpu().numpy().astype(np.float64)
-        reward = d.reward(start, act, np)
-        obs = self.simulator.step(act).astype(np.float32)
-        # judged on the float32 observation the agent (and the termination module) sees
-        self._t += 1
-        if self._terminated_at is None and d.termination is not None and bool(d.termination(obs, np)):
-            self._terminated_at = self._t
-        terminated = self._terminated_at is not None and self._t - self._terminated_at >= self.termination_grace
+            raise ValueError(f"{self.definition.name}: expected an action of shape ({self._act_dim},), got {tuple(action.shape)}")
+        seen = tensordict.get("observation").detach().cpu().numpy()
+        obs, reward, terminated, truncated = self.episode.step(action.detach().cpu().numpy(), observation=seen)
         return self._output(
             {
-                "observation": torch.as_tensor(obs, device=self.device),
-                "reward": torch.tensor([float(reward)], dtype=torch.float32, device=self.device),
-                **self._flags(terminated, self._t >= self.horizon),
+                "observation": torch.as_tensor(obs.copy(), device=self.device),
+                "reward": torch.tensor([reward], dtype=torch.float32, device=self.device),
+                **self._flags(terminated, truncated),
             }
         )
 
@@ -114,12 +107,12 @@ class MBBLEnv(EnvBase):
     # Saved right after a reset (no step since), it is the RNG as it was before that reset: loading it and
     # resetting reproduces the episode that was about to start.
     def get_extra_state(self) -> dict:
-        at_episode_start = self._t == 0 and getattr(self, "_rng_before_reset", None) is not None
+        at_episode_start = self.episode.t == 0 and getattr(self, "_rng_before_reset", None) is not None
         return {"rng": self._rng_before_reset if at_episode_start else self._rng.bit_generator.state}
 
     def set_extra_state(self, state: dict) -> None:
         self._rng.bit_generator.state = state["rng"]
 
     def close(self, *, raise_if_closed: bool = True) -> None:
-        self.simulator.close()
+        self.episode.close()
         super().close(raise_if_closed=raise_if_closed)

@@ -1,10 +1,48 @@
-"""Lookup of the suite's environments by the paper's names."""
+"""The suite's environments by the paper's names, in the paper's order."""
 from __future__ import annotations
 
 from torchrl_mbrl.envs.definition import EnvDefinition
-from torchrl_mbrl.suite import DEFINITIONS
 
-__all__ = ["ENV_NAMES", "env_spec", "GYMNASIUM_IDS"]
+from .classic import ACROBOT, CARTPOLE, MOUNTAIN_CAR, PENDULUM
+from .locomotion import (
+    ANT,
+    ANT_ET,
+    HALF_CHEETAH,
+    HOPPER,
+    HOPPER_ET,
+    HUMANOID_ET,
+    SLIM_HUMANOID,
+    SLIM_HUMANOID_ET,
+    SWIMMER,
+    SWIMMER_V0,
+    WALKER,
+    WALKER_ET,
+)
+from .mujoco_control import INVERTED_PENDULUM, REACHER
+
+__all__ = ["DEFINITIONS", "ENV_NAMES", "GYMNASIUM_IDS", "env_spec"]
+
+# in the paper's order
+DEFINITIONS: tuple[EnvDefinition, ...] = (
+    PENDULUM,
+    INVERTED_PENDULUM,
+    ACROBOT,
+    CARTPOLE,
+    MOUNTAIN_CAR,
+    REACHER,
+    HALF_CHEETAH,
+    SWIMMER_V0,
+    SWIMMER,
+    ANT,
+    ANT_ET,
+    WALKER,
+    WALKER_ET,
+    HOPPER,
+    HOPPER_ET,
+    SLIM_HUMANOID,
+    SLIM_HUMANOID_ET,
+    HUMANOID_ET,
+)
 
 _BY_NAME: dict[str, EnvDefinition] = {d.name: d for d in DEFINITIONS}
 

@@ -1,16 +1,19 @@
 # GT-RS: random shooting on the true dynamics
-# Defaults: MBBL's rs_gt.sh. Per-env differences: env_overrides.yaml. Override on the command line:
-#   python recipes/gt_rs/gt_rs.py env=HalfCheetah seed=1 total_steps=200000
+# Defaults: MBBL's rs_gt.sh. Per-env differences: env_overrides.yaml (gt_rs:). Override on the command line:
+#   python recipes/shooting/shooting.py --config-name gt_rs env=HalfCheetah seed=1 total_steps=200000
+algorithm: gt_rs
 env: InvertedPendulum
 seed: 0
 total_steps: 20000
 obs_noise: 0.0
 action_noise: 0.0
 device: cpu
+action_repeat: 1            # dm_control tasks (env=dmc/<domain>-<task>) only
 
 # model: the true simulator (GroundTruthDynamics), state rebuilt from each observation
 model: ground_truth
 num_particles: 1
+reward: analytic            # the suite's reward functions (the true simulator has no reward head)
 
 # planner: random shooting, U(-1, 1) candidate sequences
 optimizer: random_shooting  # cem | random_shooting
@@ -21,7 +24,7 @@ cem_alpha: 0.1
 cem_init_variance: 0.25
 cem_min_variance: 1.0e-3
 horizon: 10
-autocast: null              # true: bfloat16 model forward while planning
+autocast: false             # true: bfloat16 model forward while planning (ImaginedEnv's autocast)
 
 frames_per_batch: 1000      # env steps between log/checkpoint points (no learning)
 
@@ -31,7 +34,7 @@ termination_penalty: 1.0
 termination_grace: 0        # env steps an -ET episode goes on past its termination (the paper's scheme E)
 
 # run bookkeeping (torchrl_mbrl.record.Run)
-run_dir: runs/gt_rs/${env}/seed${seed}
+run_dir: runs/${algorithm}/${env}/seed${seed}
 logger: csv                 # csv | wandb | none
 wandb_project: torchrl_mbrl
 wandb_group: null

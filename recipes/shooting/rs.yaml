@@ -1,12 +1,14 @@
 # RS (Nagabandi et al. 2017, MBBL's random shooting on a learned deterministic net)
-# Defaults: MBBL's rs scripts. Per-env differences: env_overrides.yaml. Override on the command line:
-#   python recipes/rs/rs.py env=HalfCheetah seed=1 total_steps=200000
+# Defaults: MBBL's rs scripts. Per-env differences: env_overrides.yaml (rs:). Override on the command line:
+#   python recipes/shooting/shooting.py --config-name rs env=HalfCheetah seed=1 total_steps=200000
+algorithm: rs
 env: InvertedPendulum
 seed: 0
 total_steps: 200000
 obs_noise: 0.0
 action_noise: 0.0
 device: cpu
+action_repeat: 1            # dm_control tasks (env=dmc/<domain>-<task>) only
 
 # model: MBBL's single deterministic net, 1000x1000 ReLU, MSE on normalised deltas
 model: deterministic        # probabilistic | deterministic | ground_truth
@@ -16,6 +18,7 @@ activation: relu
 weight_decay: 0.0
 propagation: expectation
 sample_aleatoric: false
+reward: auto                # auto (analytic where the env has one, else learned) | analytic | learned (a reward head)
 num_particles: 1
 model_lr: 3.0e-4
 model_batch_size: 1000
@@ -33,7 +36,7 @@ cem_alpha: 0.1
 cem_init_variance: 0.25
 cem_min_variance: 1.0e-3
 horizon: 10
-autocast: null              # true: bfloat16 model forward while planning
+autocast: false             # true: bfloat16 model forward while planning (ImaginedEnv's autocast)
 
 # data: MBBL's RS: 10k random steps, then the model is refit every 3000 steps
 init_random_steps: 10000
@@ -45,7 +48,7 @@ termination_penalty: 1.0
 termination_grace: 0        # env steps an -ET episode goes on past its termination (the paper's scheme E)
 
 # run bookkeeping (torchrl_mbrl.record.Run)
-run_dir: runs/rs/${env}/seed${seed}
+run_dir: runs/${algorithm}/${env}/seed${seed}
 logger: csv                 # csv | wandb | none
 wandb_project: torchrl_mbrl
 wandb_group: null

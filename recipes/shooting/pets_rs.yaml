@@ -1,12 +1,14 @@
 # PETS-RS: PETS's PE ensemble planned with random shooting
-# Defaults: PETS's code as MBBL ran it (POPLIN dmbrl configs; popsize 2500). Per-env differences: env_overrides.yaml. Override on the command line:
-#   python recipes/pets_rs/pets_rs.py env=HalfCheetah seed=1 total_steps=200000
+# Defaults: PETS's code as MBBL ran it (POPLIN dmbrl configs; popsize 2500). Per-env differences: env_overrides.yaml (pets_rs:). Override on the command line:
+#   python recipes/shooting/shooting.py --config-name pets_rs env=HalfCheetah seed=1 total_steps=200000
+algorithm: pets_rs
 env: CartPole
 seed: 0
 total_steps: 200000
 obs_noise: 0.0
 action_noise: 0.0
 device: cpu
+action_repeat: 1            # dm_control tasks (env=dmc/<domain>-<task>) only
 
 # model: PETS's PE ensemble, 5 probabilistic members, 4x200 swish, per-layer weight decay
 model: probabilistic        # probabilistic | deterministic | ground_truth
@@ -16,6 +18,7 @@ activation: swish
 weight_decay: [2.5e-5, 5.0e-5, 7.5e-5, 7.5e-5, 1.0e-4]
 propagation: expectation    # expectation (E) | fixed_model (TS-inf) | random_model (TS-1) | distribution (DS)
 sample_aleatoric: false
+reward: auto                # auto (analytic where the env has one, else learned) | analytic | learned (a reward head)
 num_particles: 1
 model_lr: 1.0e-3
 model_batch_size: 32
@@ -33,7 +36,7 @@ cem_alpha: 0.1
 cem_init_variance: 0.25
 cem_min_variance: 1.0e-3
 horizon: 30
-autocast: null              # true: bfloat16 model forward while planning
+autocast: false             # true: bfloat16 model forward while planning (ImaginedEnv's autocast)
 
 # data: uniform random steps first, then one episode per batch (default 1000 steps; see env_overrides)
 init_random_steps: 1000
@@ -45,7 +48,7 @@ termination_penalty: 1.0
 termination_grace: 0        # env steps an -ET episode goes on past its termination (the paper's scheme E)
 
 # run bookkeeping (torchrl_mbrl.record.Run)
-run_dir: runs/pets_rs/${env}/seed${seed}
+run_dir: runs/${algorithm}/${env}/seed${seed}
 logger: csv                 # csv | wandb | none
 wandb_project: torchrl_mbrl
 wandb_group: null

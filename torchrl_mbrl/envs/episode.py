@@ -1,0 +1,86 @@
+"""One live episode of an :class:`~torchrl_mbrl.envs.EnvDefinition`: the step rule both env APIs share.
+
+The TorchRL env (:class:`~torchrl_mbrl.envs.DefinitionEnv`) and the Gymnasium env
+(:class:`~torchrl_mbrl.envs.DefinitionGymnasiumEnv`) differ only in how they package tensors; the reward,
+the termination rule, its grace period and the horizon live here once.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from torchrl_mbrl.envs.definition import EnvDefinition
+
+__all__ = ["Episode"]
+
+
+class Episode:
+    """Steps a definition's simulator and applies its reward, termination and horizon.
+
+    Args:
+        definition: the environment.
+        horizon: transitions per episode (truncation), default the definition's.
+        termination_grace: steps an early-terminating episode goes on after its termination rule first
+            fires (the paper's scheme E); 0 ends it there.
+        num_threads: simulator option (threads of the MuJoCo ground-truth model built on it).
+
+    Examples:
+        >>> from torchrl_mbrl.suite import env_spec
+        >>> episode = Episode(env_spec("CartPole"))
+        >>> obs = episode.reset(np.random.default_rng(0))
+        >>> obs.dtype, len(episode.step(np.zeros(1)))
+        (dtype('float32'), 4)
+    """
+
+    def __init__(
+        self,
+        definition: EnvDefinition,
+        *,
+        horizon: int | None = None,
+        termination_grace: int = 0,
+        num_threads: int | None = None,
+    ):
+        if horizon is not None and (not isinstance(horizon, (int, np.integer)) or horizon < 1):
+            raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+        if not isinstance(termination_grace, (int, np.integer)) or termination_grace < 0:
+            raise ValueError(f"termination_grace must be an integer >= 0, got {termination_grace!r}")
+        if termination_grace and definition.termination is None:
+            raise ValueError(
+                f"termination_grace needs an early-terminating env (an -ET variant); {definition.name} never terminates"
+            )
+        self.definition = definition
+        self.horizon = int(horizon or definition.horizon)
+        self.termination_grace = int(termination_grace)
+        self.simulator = definition.make_simulator(num_threads=num_threads)
+        self.observation: np.ndarray | None = None  # the last float32 observation
+        self.t = 0
+        self._terminated_at: int | None = None  # the step at which the termination rule first fired
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        """Start an episode from the definition's initial-state distribution; the float32 observation."""
+        self.observation = self.simulator.reset(rng).astype(np.float32)
+        self.t = 0
+        self._terminated_at = None
+        return self.observation
+
+    def step(self, action: np.ndarray, observation: np.ndarray | None = None) -> tuple[np.ndarray, float, bool, bool]:
+        """Apply ``action``; ``(next observation, reward, terminated, truncated)``.
+
+        The reward is ``r(observation, action)``, from ``observation`` when given (what the agent saw, noisy
+        under observation noise, as MBBL computed it) or else the episode's own last observation.
+        """
+        d = self.definition
+        act = np.asarray(action, dtype=np.float64)
+        if act.shape != (d.action_dim,):
+            raise ValueError(f"{d.name}: expected an action of shape ({d.action_dim},), got {act.shape}")
+        start = self.observation if observation is None else observation
+        reward = float(d.reward(np.asarray(start, dtype=np.float64), act, np))
+        self.observation = self.simulator.step(act).astype(np.float32)
+        self.t += 1
+        # judged on the float32 observation the agent (and the termination module) sees
+        if self._terminated_at is None and d.termination is not None and bool(d.termination(self.observation, np)):
+            self._terminated_at = self.t
+        terminated = self._terminated_at is not None and self.t - self._terminated_at >= self.termination_grace
+        return self.observation, reward, terminated, self.t >= self.horizon
+
+    def close(self) -> None:
+        self.simulator.close()
