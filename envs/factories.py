@@ -129,14 +129,15 @@ def ground_truth_model(name: str, *, num_threads: int | None = None) -> TensorDi
     )
 
 
-def imagined_env(model: torch.nn.Module, name: str, *, learned_reward: bool = False, **kwargs) -> ImaginedEnv:
+def imagined_env(model: torch.nn.Module, name: str, *, reward: str = "analytic", **kwargs) -> ImaginedEnv:
     """An :class:`~torchrl_mbrl.envs.ImaginedEnv` over ``model`` with environment ``name``'s reward,
     termination and specs.
 
     Args:
         model: the dynamics model (learned ensemble or :func:`ground_truth_dynamics`).
         name: one of :data:`ENV_NAMES`.
-        learned_reward: use the model's reward head instead of the analytic reward.
+        reward: ``"analytic"`` (the suite's reward function) or ``"learned"`` (the model's reward head, as the
+            recipes' ``reward=learned``).
         **kwargs: the other options of :class:`~torchrl_mbrl.envs.ImaginedEnv` (``termination_handling``,
             ``termination_penalty``, ``autocast``, ``start_observations``, ``seed``, ``device``, keys).
 
@@ -147,12 +148,14 @@ def imagined_env(model: torch.nn.Module, name: str, *, learned_reward: bool = Fa
     """
     from torchrl.data import Bounded, Unbounded
 
+    if reward not in ("analytic", "learned"):
+        raise ValueError(f"unknown reward {reward!r}; valid: analytic, learned")
     d = env_spec(name)
     device = kwargs.get("device")
     spec_device = device if device is not None else _model_device(model)
     return ImaginedEnv(
         model,
-        reward=None if learned_reward else RewardFunction(d),
+        reward=None if reward == "learned" else RewardFunction(d),
         termination=TerminationFunction(d),  # all False where the env never terminates
         observation_spec=Unbounded((d.observation_dim,), dtype=torch.float32, device=spec_device),
         action_spec=Bounded(-1.0, 1.0, (d.action_dim,), dtype=torch.float32, device=spec_device),

@@ -65,6 +65,7 @@ def make_optimizer(cfg: DictConfig) -> CEMOptimizer | RandomShootingOptimizer:
 
 
 def train(cfg: DictConfig) -> RunResults:
+    """One run of the variant ``cfg.algorithm``; ``cfg`` as :func:`configure` leaves it (env overrides merged)."""
     run = Run.from_config(OmegaConf.to_container(cfg, resolve=True), algorithm=cfg.algorithm)
     env_seed, planner_seed, model_seed = spawn_seeds(cfg.seed, 3)  # one independent stream each
     torch.manual_seed(cfg.seed)
@@ -107,6 +108,7 @@ def train(cfg: DictConfig) -> RunResults:
         model, env=env, reward=None if learn_reward else RewardFunction(definition),
         termination=None if definition is None else TerminationFunction(definition),
         termination_handling=cfg.termination, termination_penalty=cfg.termination_penalty, autocast=cfg.autocast,
+        device=device,
     )
     planner = MPCPlanner(imagined, make_optimizer(cfg), horizon=cfg.horizon, num_particles=cfg.num_particles,
                          warm_start=cfg.optimizer == "cem", seed=planner_seed)

@@ -236,3 +236,45 @@ def test_members_given_at_reset_or_to_imagine_are_used():
     same = env.imagine(obs[[0, 0]], actions[[0, 0]], members=torch.tensor([3, 1]))
     assert not torch.equal(same[0], same[1])  # one start, two members: two predictions
     torch.testing.assert_close(same[0], env.imagine(obs[[0]], actions[[0]], members=torch.tensor([3]))[0])
+
+
+def test_dict_in_keys_modules_are_called_through_their_tensordict():
+    """A module mapping keys to keyword arguments must not be called positionally."""
+    from torchrl_mbrl.envs import ImaginedEnv
+
+    module = TensorDictModule(lambda action, obs: obs[..., :1] - 10 * action,  # keyword -> entry
+                              in_keys={"obs": "observation", "action": "action"}, out_keys=["r"])
+    env = ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=module, **_pendulum_specs())
+    obs, act = torch.randn(5, 3), torch.rand(5, 1)
+    torch.testing.assert_close(env.reward_fn(obs, act, obs), obs[..., :1] - 10 * act)
+
+
+def test_the_env_generator_follows_the_global_seed_and_checkpoints():
+    model = _model("HalfCheetah", propagation="random_model")
+    model.fit_normalizers(torch.randn(100, 17), torch.rand(100, 6), torch.randn(100, 17))  # members then differ
+
+    def draws(global_seed, env=None):
+        torch.manual_seed(global_seed)
+        env = env or imagined_env(model, "HalfCheetah")
+        start = env.reset(_start(torch.zeros(64, 17)))
+        still = lambda td: td.set("action", torch.zeros(64, 6))  # noqa: E731 - no draws from the global RNG
+        return env, env.rollout(3, still, auto_reset=False, tensordict=start)["next", "observation"]
+
+    (_, a), (_, b), (_, c) = draws(0), draws(0), draws(1)
+    assert torch.equal(a, b) and not torch.equal(a, c)  # TS-1 members drawn from the env's generator
+    env, _ = draws(0)
+    state = env.state_dict()
+    _, after = draws(5, env)
+    restored = imagined_env(model, "HalfCheetah")
+    restored.load_state_dict(state)
+    _, again = draws(7, restored)
+    assert torch.equal(after, again)
+
+
+def test_a_reward_module_is_registered_with_the_env():
+    from torchrl_mbrl.envs import ImaginedEnv
+
+    learned = TensorDictModule(torch.nn.Bilinear(3, 1, 1), in_keys=["observation", "action"], out_keys=["r"])
+    env = ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=learned, **_pendulum_specs())
+    assert any(k.startswith("reward_module.") for k in env.state_dict())
+    assert env.imagine(torch.randn(2, 3), torch.rand(2, 4, 1)).shape == (2,)

@@ -146,7 +146,8 @@ def test_particles_the_model_cannot_merge_are_all_evaluated():
     assert model.distinct_particles(20) is None
     model.sample_aleatoric = False
     assert model.distinct_particles(7) is None  # 7 particles over 5 members: candidates meet different members
-    assert model.distinct_particles(3).numel() == 3
+    assert model.distinct_particles(3) is None  # fewer particles than members: nothing to merge
+    assert model.distinct_particles(10).numel() == 5
     assert ground_truth_dynamics("Pendulum").distinct_particles(20).numel() == 1
 
     class Opaque(torch.nn.Module):  # no distinct_particles: nothing is merged

@@ -8,7 +8,6 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from torchrl_mbrl.bench.config import find_recipes
-from torchrl_mbrl.record import apply_env_overrides, command_line_keys
 
 RECIPES = find_recipes(Path(__file__).resolve().parents[2] / "recipes")
 
@@ -22,13 +21,13 @@ def load_recipe(algo: str):
 
 
 def compose_config(algo: str, overrides: list[str]):
-    """The config the recipe's command line would build: Hydra's composition, then the env overrides of the
-    recipe's folder (which the command line beats)."""
+    """The config the recipe's command line would build: Hydra's composition, then, for a recipe with
+    per-env defaults, its own ``configure`` (the env overrides the command line beats)."""
     recipe = RECIPES[algo]
     with initialize_config_dir(config_dir=str(recipe.config.parent), version_base=None):
         cfg = compose(config_name=recipe.config.stem, overrides=overrides)
-    return apply_env_overrides(cfg, recipe.config.parent / "env_overrides.yaml", section=cfg.get("algorithm"),
-                               explicit=command_line_keys(overrides))
+    configure = getattr(load_recipe(algo), "configure", None)
+    return configure(cfg, overrides) if configure is not None else cfg
 
 
 @pytest.fixture

@@ -116,8 +116,9 @@ def test_pets_cem_learns_dm_control_cartpole_swingup_with_a_learned_reward(run_r
 
     cartpole-swingup with PlaNet's action repeat 8 (125 transitions an episode) and planning horizon 12, from
     the recipe's env_overrides. Random actions score 22-264 (40 episodes; mean about 130). Calibrated on seeds
-    0, 1, 2 with these settings: the last three of 20 episodes averaged 460, 800+ and 500+ (learning set in at
-    episodes 16, 11 and 13), at one torch thread, which the test pins for reproducible numbers."""
+    0, 1, 2 with these settings: the last three of 20 episodes averaged 835, 843 and 816 (learning set in at
+    episodes 10, 14 and 14; 106-126 s each), at one torch thread, which the test pins for reproducible
+    numbers. An earlier seeding of the same runs learned later (460 for seed 0), hence the margin."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:

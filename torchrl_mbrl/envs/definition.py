@@ -13,7 +13,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-__all__ = ["EnvDefinition", "Simulator", "RewardFn", "TerminationFn"]
+__all__ = ["EnvDefinition", "Simulator", "RewardFn", "TerminationFn", "require_definition"]
 
 # reward(obs (..., obs_dim), action (..., action_dim), xp) -> (...)
 RewardFn = Callable[[Any, Any, Any], Any]
@@ -82,3 +82,14 @@ class EnvDefinition:
             f"{self.name}: obs {self.observation_dim}, action {self.action_dim}, horizon {self.horizon}, "
             f"dt {self.dt:g}; reward {self.reward_formula}; termination {end}"
         )
+
+
+def require_definition(definition: Any, what: str) -> EnvDefinition:
+    """``definition`` if it is an :class:`EnvDefinition`, else a ``TypeError`` that says how to get one."""
+    if not isinstance(definition, EnvDefinition):
+        raise TypeError(
+            f"{what} takes an EnvDefinition, got {definition!r}; for an MBBL env by name use "
+            "torchrl_mbrl.suite.env_spec(name) (or the suite's one-liners: make_env, reward_module, "
+            "ground_truth_dynamics, imagined_env)"
+        )
+    return definition

@@ -4,7 +4,33 @@ from __future__ import annotations
 import torch
 from torchrl.envs import CatTensors, Compose, DMControlEnv, DoubleToFloat, EnvBase, TransformedEnv
 
-__all__ = ["dm_control_env", "parse_dm_control_name"]
+__all__ = ["ResumableDMControlEnv", "dm_control_env", "parse_dm_control_name"]
+
+
+class ResumableDMControlEnv(DMControlEnv):
+    """TorchRL's ``DMControlEnv`` whose task RNG (the initial-state distribution) travels with
+    ``state_dict()``, so a checkpointed run resets to the same states on resume.
+
+    Saved right after a reset (no step since), the state is the RNG as it was before that reset: loading it
+    and resetting reproduces the episode that was about to start (a collector has already reset its env at
+    a batch end that closes an episode).
+    """
+
+    def _reset(self, tensordict=None, **kwargs):
+        self._random_before_reset = self._env.task.random.get_state()
+        self._steps_since_reset = 0
+        return super()._reset(tensordict, **kwargs)
+
+    def _step(self, tensordict):
+        self._steps_since_reset = getattr(self, "_steps_since_reset", 0) + 1
+        return super()._step(tensordict)
+
+    def get_extra_state(self) -> dict:
+        at_episode_start = getattr(self, "_steps_since_reset", None) == 0
+        return {"random": self._random_before_reset if at_episode_start else self._env.task.random.get_state()}
+
+    def set_extra_state(self, state: dict) -> None:
+        self._env.task.random.set_state(state["random"])
 
 
 def parse_dm_control_name(name: str) -> tuple[str, str]:
@@ -35,7 +61,8 @@ def dm_control_env(
 
     ``action_repeat`` holds each action for that many control steps and sums their rewards (TorchRL's
     ``frame_skip``), as PlaNet and the PETS-on-dm_control literature do (cartpole-swingup: 8), so an
-    episode of 1000 control steps has ``1000 / action_repeat`` transitions.
+    episode of 1000 control steps has ``1000 / action_repeat`` transitions. The task's RNG is part of the
+    env's state (:class:`ResumableDMControlEnv`), so ``env_state_dict`` checkpoints it.
 
     Examples:
         >>> env = dm_control_env("cartpole-swingup", action_repeat=8, seed=0)
@@ -45,7 +72,7 @@ def dm_control_env(
     domain, task = parse_dm_control_name(name)
     if not isinstance(action_repeat, int) or action_repeat < 1:
         raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
-    base = DMControlEnv(domain, task, frame_skip=action_repeat, device=device)
+    base = ResumableDMControlEnv(domain, task, frame_skip=action_repeat, device=device)
     keys = list(base.observation_spec.keys())
     env = TransformedEnv(base, Compose(DoubleToFloat(), CatTensors(in_keys=keys, out_key="observation")))
     if seed is not None:

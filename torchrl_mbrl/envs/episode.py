@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from torchrl_mbrl.envs.definition import EnvDefinition
+from torchrl_mbrl.envs.definition import EnvDefinition, require_definition
 
 __all__ = ["Episode"]
 
@@ -39,6 +39,7 @@ class Episode:
         termination_grace: int = 0,
         num_threads: int | None = None,
     ):
+        require_definition(definition, "Episode")
         if horizon is not None and (not isinstance(horizon, (int, np.integer)) or horizon < 1):
             raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
         if not isinstance(termination_grace, (int, np.integer)) or termination_grace < 0:

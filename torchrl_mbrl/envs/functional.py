@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from torchrl_mbrl.envs.definition import EnvDefinition
+from torchrl_mbrl.envs.definition import EnvDefinition, require_definition
 
 __all__ = ["RewardFunction", "TerminationFunction"]
 
@@ -35,7 +35,7 @@ class RewardFunction(nn.Module):
 
     def __init__(self, definition: EnvDefinition):
         super().__init__()
-        self.definition = definition
+        self.definition = require_definition(definition, "RewardFunction")
 
     def forward(
         self, observation: torch.Tensor, action: torch.Tensor, next_observation: torch.Tensor | None = None
@@ -54,7 +54,7 @@ class TerminationFunction(nn.Module):
 
     def __init__(self, definition: EnvDefinition):
         super().__init__()
-        self.definition = definition
+        self.definition = require_definition(definition, "TerminationFunction")
 
     def forward(self, next_observation: torch.Tensor) -> torch.Tensor:
         d = self.definition

@@ -6,7 +6,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
-from torchrl_mbrl.envs.definition import EnvDefinition
+from torchrl_mbrl.envs.definition import EnvDefinition, require_definition
 from torchrl_mbrl.envs.functional import check_last_dim
 
 __all__ = ["GroundTruthDynamics"]
@@ -47,7 +47,7 @@ class GroundTruthDynamics(TensorDictModuleBase):
         next_observation_key: NestedKey = ("next", "observation"),
     ):
         super().__init__()
-        self.definition = definition
+        self.definition = require_definition(definition, "GroundTruthDynamics")
         self.simulator = self.definition.make_simulator(num_threads=num_threads)
         self.in_keys = [observation_key, action_key]
         self.out_keys = [next_observation_key]

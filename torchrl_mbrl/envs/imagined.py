@@ -35,6 +35,20 @@ RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 TerminationFn = Callable[[torch.Tensor], torch.Tensor]
 
 
+def _plain_positional(module: TensorDictModuleBase) -> bool:
+    """A TensorDictModule whose forward is exactly ``module.module(*in_keys' tensors)``: list in-keys, no
+    method, no hooks. Only those are called at tensor level."""
+    return (
+        isinstance(module, TensorDictModule)
+        and not isinstance(module.module, TensorDictModuleBase)
+        and getattr(module, "_kwargs", None) is None
+        and module.method is None
+        and not module.method_kwargs
+        and not module._forward_hooks
+        and not module._forward_pre_hooks
+    )
+
+
 class ImaginedEnv(ModelBasedEnvBase):
     """Rollouts of a dynamics model (the contract above), rewarded and terminated by the given functions.
 
@@ -43,7 +57,8 @@ class ImaginedEnv(ModelBasedEnvBase):
     * a callable ``reward(observation, action, next_observation) -> (..., 1) or (...)``, e.g. the suite's
       :class:`~torchrl_mbrl.envs.RewardFunction`;
     * a TensorDictModule reading any of ``observation_key``, ``action_key`` and ``("next", observation_key)``
-      and writing the reward as its first out-key (a module of the user's, or a learned reward model);
+      and writing the reward as its first out-key (a module of the user's, or a learned reward model; it is
+      registered as ``reward_module``, so it moves with ``.to()`` and is saved with ``state_dict()``);
     * ``None``: the model's own reward head (a model with ``learns_reward``, e.g.
       ``EnsembleWorldModel(..., learn_reward=True)``).
 
@@ -74,9 +89,11 @@ class ImaginedEnv(ModelBasedEnvBase):
         env: a real env to copy the specs from.
         observation_spec / action_spec: leaf specs of one observation and one action (instead of ``env``).
         start_observations: ``(M, obs_dim)`` pool that argument-less resets draw from.
-        autocast: run the model under bfloat16 autocast (the one switch for reduced-precision imagination:
-            planners inherit it).
-        seed: seeds the env's own draws (start observations, and the model's draws in :meth:`rollout`).
+        autocast: run imagination (the model, and the reward and termination functions) under bfloat16
+            autocast: the one switch for reduced-precision imagination; planners inherit it.
+        seed: seeds the env's own generator: start observations, and the model's draws in :meth:`rollout`
+            (default: a seed drawn from the global RNG, so ``torch.manual_seed`` fixes them). Its state
+            travels with ``state_dict()``.
         device: where specs and outputs live (default: the model's parameters' device, else CPU).
         observation_key / action_key / member_key: the entries read and written.
 
@@ -124,13 +141,17 @@ class ImaginedEnv(ModelBasedEnvBase):
         self.observation_dim, self.action_dim = obs_leaf.shape[-1], act_leaf.shape[-1]
 
         predict = inspect.signature(model.predict).parameters
-        self._predict_kwargs = {k for k in ("members", "generator", "return_reward") if k in predict}
+        takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in predict.values())
+        self._predict_kwargs = {k for k in ("members", "generator", "return_reward") if takes_any or k in predict}
         self._uses_members = hasattr(model, "assign_members")
         if reward is None and not getattr(model, "learns_reward", False):
             raise ValueError(
                 f"{type(model).__name__} predicts no reward: pass reward= (a callable or a TensorDictModule), "
                 "or a model with a reward head (EnsembleWorldModel(..., learn_reward=True))"
             )
+        # modules are registered, so a learned reward moves with .to() and travels with state_dict()
+        self.reward_module = reward if isinstance(reward, torch.nn.Module) else None
+        self.termination_module = termination if isinstance(termination, torch.nn.Module) else None
         self.reward_fn = None if reward is None else self._as_transition_fn(reward, "reward")
         self.termination_fn = None if termination is None else self._as_transition_fn(termination, "termination")
         self.termination_handling = termination_handling
@@ -145,8 +166,8 @@ class ImaginedEnv(ModelBasedEnvBase):
             None if start_observations is None else start_observations.reshape(-1, self.observation_dim).to(self.device)
         )
         self._generator = torch.Generator(device=self.device)
-        if seed is not None:
-            self._generator.manual_seed(seed)
+        # unseeded, the env's draws follow the global RNG's seed rather than the generator's fixed default
+        self._generator.manual_seed(seed if seed is not None else int(torch.randint(2**62, ())))
 
         obs_spec = {observation_key: obs_leaf}
         if self._uses_members:
@@ -179,6 +200,8 @@ class ImaginedEnv(ModelBasedEnvBase):
             if isinstance(spec, Bounded):
                 index = (0,) * dims
                 low, high = spec.space.low[index], spec.space.high[index]
+                if not (bool((spec.space.low == low).all()) and bool((spec.space.high == high).all())):
+                    raise ValueError("the real env's sub-envs have different action bounds; pass action_spec=")
                 return Bounded(low.to(self.device), high.to(self.device), shape, dtype=kind, device=self.device)
             return Unbounded(shape, dtype=kind, device=self.device)
 
@@ -194,7 +217,7 @@ class ImaginedEnv(ModelBasedEnvBase):
                     f"the {what} module reads {unknown}; an imagined transition has {list(keys)}"
                 )
             slots = [keys[k] for k in fn.in_keys]
-            if isinstance(fn, TensorDictModule) and not isinstance(fn.module, TensorDictModuleBase):
+            if _plain_positional(fn):
                 inner = fn.module  # tensor-level: skip building a TensorDict at every imagined step
 
                 def call(*tensors):
@@ -263,6 +286,12 @@ class ImaginedEnv(ModelBasedEnvBase):
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:
             self._generator.manual_seed(seed)
+
+    def get_extra_state(self) -> dict:  # the env's draws resume where a checkpoint left them
+        return {"generator": self._generator.get_state()}
+
+    def set_extra_state(self, state: dict) -> None:
+        self._generator.set_state(state["generator"])
 
     # ---- the tensor-level fast path -----------------------------------------------------------------------
     def imagine(

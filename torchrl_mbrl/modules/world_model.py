@@ -210,19 +210,19 @@ class EnsembleWorldModel(TensorDictModuleBase):
         an action sequence, form the last batch dimension of what :meth:`assign_members` and :meth:`predict`
         see, and their mean return is wanted. If predictions are deterministic given the member (no
         aleatoric sampling; ``"expectation"`` or ``"fixed_model"``), evaluating only the returned number of
-        particles, weighted by the returned weights, gives the same mean. For ``"fixed_model"`` that holds
-        when every candidate's particles meet the same members under the round-robin of
-        :meth:`assign_members`: fewer particles than elites, or a multiple of them. ``None`` otherwise.
+        particles, weighted by the returned weights, gives the same mean. For ``"fixed_model"`` that pays
+        when the particle count is a multiple of the number of elites E above E: under the round-robin of
+        :meth:`assign_members` every candidate's particles then meet each member equally often, and E
+        particles stand for all. ``None`` otherwise (nothing to merge, or nothing saved).
         """
         if num_particles == 1 or self.sample_aleatoric or self.propagation not in ("expectation", "fixed_model"):
             return None
         if self.propagation == "expectation":
             return torch.ones(1)
         members = self.elites.numel()
-        if num_particles > members and num_particles % members:
+        if num_particles <= members or num_particles % members:
             return None
-        distinct = min(num_particles, members)
-        return torch.full((distinct,), 1.0 / distinct)
+        return torch.full((members,), 1.0 / members)
 
     def predict(
         self,

@@ -13,6 +13,10 @@ from torchrl_mbrl.planners.optimizers import CEMOptimizer, RandomShootingOptimiz
 __all__ = ["MPCPlanner"]
 
 
+def _same_device(a: torch.device, b: torch.device) -> bool:
+    return a.type == b.type and (a.index or 0) == (b.index or 0)  # "cuda" is "cuda:0"
+
+
 class MPCPlanner(TensorDictModuleBase):
     """Plan ``horizon`` steps on an :class:`~torchrl_mbrl.envs.ImaginedEnv` and act with the first action.
 
@@ -38,7 +42,8 @@ class MPCPlanner(TensorDictModuleBase):
         warm_start: shift-and-reuse the previous solution (CEM).
         seed: seeds the planner's generator (``None``: the global RNG).
         observation_key / action_key: the entries read and written.
-        is_init_key: the (optional) entry flagging the rows that start an episode.
+        is_init_key: the (optional) entry flagging the rows that start an episode; declared in ``in_keys``, so
+            a TorchRL ``Collector`` over an env without ``InitTracker`` warns about it (harmless).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -84,12 +89,26 @@ class MPCPlanner(TensorDictModuleBase):
         self.out_keys = [action_key]
 
     def get_extra_state(self) -> dict:  # the sampling stream and warm start travel with state_dict()
-        return {"generator": None if self.generator is None else self.generator.get_state(), "previous": self._previous}
+        if self.generator is None:
+            return {"generator": None, "previous": self._previous}
+        return {"generator": self.generator.get_state(), "device": str(self.generator.device), "previous": self._previous}
 
     def set_extra_state(self, state: dict) -> None:
         if state["generator"] is not None and self.generator is not None:
+            saved = torch.device(state.get("device", "cpu"))
+            if not _same_device(self.generator.device, saved):  # generator states are device-specific
+                self.generator = torch.Generator(device=saved)
             self.generator.set_state(state["generator"])
         self._previous = state["previous"]
+
+    def _generator_on(self, device: torch.device) -> torch.Generator | None:
+        """The planner's generator on ``device``: moved there (re-seeded from its own stream, so still
+        reproducible) when the planner plans on another device than it was built for."""
+        if self.generator is not None and not _same_device(self.generator.device, torch.device(device)):
+            seed = int(torch.randint(2**62, (), generator=self.generator, device=self.generator.device))
+            self.generator = torch.Generator(device=device)
+            self.generator.manual_seed(seed)
+        return self.generator
 
     def reset(self) -> None:
         """Forget the warm start (a new episode)."""
@@ -112,7 +131,7 @@ class MPCPlanner(TensorDictModuleBase):
         lead = observation.shape[:-1]
         obs = observation[..., None, None, :].expand(*lead, n, particles, observation.shape[-1])
         actions = candidates.unsqueeze(-3).expand(*lead, n, particles, *candidates.shape[-2:])
-        returns = self.env.imagine(obs, actions, generator=self.generator)  # (*B, N, P)
+        returns = self.env.imagine(obs, actions, generator=self._generator_on(observation.device))  # (*B, N, P)
         if weights is None:
             return returns.mean(-1)
         return (returns * weights.to(returns)).sum(-1)
@@ -134,7 +153,7 @@ class MPCPlanner(TensorDictModuleBase):
                 init = torch.where(fresh, centre.expand_as(init), init)
         solution = self.optimizer.optimize(
             lambda candidates: self._returns(observation, candidates), tuple(batch), self.horizon,
-            self.action_dim, self.low, self.high, init_mean=init, generator=self.generator,
+            self.action_dim, self.low, self.high, init_mean=init, generator=self._generator_on(observation.device),
             device=observation.device,
         )
         self._previous = solution if self.warm_start else None

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from torchrl_mbrl.record.config import apply_env_overrides, command_line_keys
-from torchrl_mbrl.record.results import RESULTS_FORMAT, RunResults, library_versions
+from torchrl_mbrl.record.results import RESULTS_FORMAT, RunResults, final_performance, library_versions
 from torchrl_mbrl.record.run import LOGGERS, Run
 from torchrl_mbrl.record.timing import ActionTimer
 
@@ -14,5 +14,6 @@ __all__ = [
     "RunResults",
     "apply_env_overrides",
     "command_line_keys",
+    "final_performance",
     "library_versions",
 ]

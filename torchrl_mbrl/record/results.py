@@ -102,10 +102,12 @@ def final_performance(result: RunResults, window: int = 5000) -> float:
     env steps (the last episode if none did); NaN for a run with no finished episode.
 
     A run shorter than ``2 * window`` steps (``total_steps``, its budget) uses its last half, so the metric
-    never reaches back into the first half of a short run."""
+    never reaches back into the first half of a short run; a result without a budget (``total_steps=0``)
+    keeps the full window."""
     if not result.episode_returns:
         return float("nan")
-    window = min(window, max(result.total_steps // 2, 1))
+    if result.total_steps > 0:
+        window = min(window, max(result.total_steps // 2, 1))
     steps = np.asarray(result.episode_steps)
     last = max(result.env_steps, int(steps[-1]))
     mask = steps > last - window
