@@ -16,6 +16,7 @@ checkpoints every ``checkpoint_every`` steps (``resume=true`` continues).
 """
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
@@ -35,9 +36,10 @@ from torchrl_mbrl.planners import CEMOptimizer, MPCPlanner, RandomShootingOptimi
 from torchrl_mbrl.record import Run, RunResults, apply_env_overrides, command_line_keys
 from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.suite import env_spec, ground_truth_dynamics, make_env
-from torchrl_mbrl.trainers import DynamicsTrainer
+from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
 
 HERE = Path(__file__).resolve().parent
+log = logging.getLogger(__name__)
 REWARDS = ("auto", "analytic", "learned")
 
 
@@ -122,14 +124,21 @@ def train(cfg: DictConfig) -> RunResults:
         state.update(model=model, trainer=trainer, buffer=buffer)
     run.restore(state, collector)
 
+    nonfinite_before = 0
     with run:
         for batch in collector:  # collect: uniform random actions for init_random_steps, then the planner
             run.record(batch)
             metrics = {}
             if (planning_s := timed_planner.lap()) is not None:  # seconds per action in this batch
                 metrics["time/planning_s"] = planning_s
+            metrics["plan/nonfinite_returns"] = planner.nonfinite_returns - nonfinite_before  # ranked lowest
+            nonfinite_before = planner.nonfinite_returns
             if learned:
-                buffer.extend(batch.reshape(-1))  # store
+                transitions, rejected = drop_nonfinite(batch)  # one NaN row would poison every refit
+                if rejected:
+                    log.warning("rejected %d transitions with non-finite values at env step %d", rejected, run.env_steps)
+                metrics["data/rejected_transitions"] = rejected
+                buffer.extend(transitions)  # store
                 start = time.perf_counter()
                 fit = trainer.fit(buffer)  # refit the model on every transition so far
                 metrics.update({"model/final_train_loss": fit.train_loss[-1],

@@ -66,7 +66,8 @@ def test_sweep_killed_midway_and_restarted_loses_and_duplicates_nothing(tmp_path
     # kill the whole sweep (driver and recipe) once the second run has checkpointed part of its budget
     second = tmp_path / "tiny" / "gt_rs" / "Pendulum" / "base" / "seed1" / "results.json"
     deadline = time.monotonic() + 240
-    while not (second.exists() and 0 < RunResults.load(second).env_steps < 600):
+    checkpoint = second.parent / "checkpoint.pt"  # written after results.json at a batch end: wait for both
+    while not (second.exists() and checkpoint.exists() and 0 < RunResults.load(second).env_steps < 600):
         assert sweep.poll() is None and time.monotonic() < deadline, "the sweep ended before it could be killed"
         time.sleep(0.05)
     os.killpg(sweep.pid, signal.SIGKILL)

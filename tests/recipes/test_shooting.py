@@ -24,7 +24,9 @@ def test_smoke(run_recipe, tmp_path, algo):
     assert result.status == "finished" and result.env_steps == 400 and result.episode_steps == [200, 400]
     scalars = tmp_path / algo / "logs" / "scalars"
     assert (scalars / "time" / "planning_s.csv").exists()
+    assert (scalars / "plan" / "nonfinite_returns.csv").exists()  # candidates ranked lowest for NaN returns
     assert (scalars / "model").exists() == (not algo.startswith("gt"))
+    assert (scalars / "data" / "rejected_transitions.csv").exists() == (not algo.startswith("gt"))
 
 
 def test_env_overrides_apply_unless_given_on_the_command_line(recipe_config):

@@ -73,6 +73,8 @@ class Episode:
         act = np.asarray(action, dtype=np.float64)
         if act.shape != (d.action_dim,):
             raise ValueError(f"{d.name}: expected an action of shape ({d.action_dim},), got {act.shape}")
+        if not np.isfinite(act).all():  # it would poison the simulator state for the rest of the episode
+            raise ValueError(f"{d.name}: the action holds non-finite values {act.tolist()}; actions must be finite")
         start = self.observation if observation is None else observation
         reward = float(d.reward(np.asarray(start, dtype=np.float64), act, np))
         self.observation = self.simulator.step(act).astype(np.float32)

@@ -1,6 +1,7 @@
 """Model-predictive control: a planner module that reads observations and writes actions."""
 from __future__ import annotations
 
+import warnings
 
 import torch
 from tensordict import TensorDictBase
@@ -31,6 +32,9 @@ class MPCPlanner(TensorDictModuleBase):
     When the model says its particles repeat each other (its ``distinct_particles``, e.g. an ensemble's
     ``"fixed_model"`` without aleatoric sampling, or the true simulator), the planner evaluates each
     distinct particle once, weighted, which gives the same averaged return at a fraction of the cost.
+    Candidates whose imagined return is not finite (a model that is NaN somewhere) rank lowest; the planner
+    counts them (``nonfinite_returns`` of ``evaluated_returns``) and warns once, and a plan whose every
+    candidate is non-finite raises ``ValueError`` instead of acting.
     Every random draw of a plan (the optimiser's samples and the model's TS-1 members and noise) comes from
     the planner's generator, so ``seed`` fixes planning. Reduced precision is the env's ``autocast``.
 
@@ -85,6 +89,8 @@ class MPCPlanner(TensorDictModuleBase):
             self.generator = torch.Generator(device=self.low.device)
             self.generator.manual_seed(seed)
         self._previous: torch.Tensor | None = None
+        self.nonfinite_returns = 0  # candidate returns that were NaN or inf, of evaluated_returns
+        self.evaluated_returns = 0
         self.in_keys = [observation_key, is_init_key]  # is_init is optional
         self.out_keys = [action_key]
 
@@ -132,9 +138,20 @@ class MPCPlanner(TensorDictModuleBase):
         obs = observation[..., None, None, :].expand(*lead, n, particles, observation.shape[-1])
         actions = candidates.unsqueeze(-3).expand(*lead, n, particles, *candidates.shape[-2:])
         returns = self.env.imagine(obs, actions, generator=self._generator_on(observation.device))  # (*B, N, P)
-        if weights is None:
-            return returns.mean(-1)
-        return (returns * weights.to(returns)).sum(-1)
+        returns = returns.mean(-1) if weights is None else (returns * weights.to(returns)).sum(-1)
+        self._count_nonfinite(returns)
+        return returns
+
+    def _count_nonfinite(self, returns: torch.Tensor) -> None:
+        bad = int((~torch.isfinite(returns)).sum())
+        if bad and not self.nonfinite_returns:
+            warnings.warn(
+                f"MPCPlanner: {bad} of {returns.numel()} candidate returns are non-finite (NaN or inf): the model "
+                "predicts non-finite values for some actions; they rank lowest (counted in nonfinite_returns, "
+                "warned once)", RuntimeWarning, stacklevel=3,
+            )
+        self.nonfinite_returns += bad
+        self.evaluated_returns += returns.numel()
 
     # ---- acting -------------------------------------------------------------------------------------------
     @torch.no_grad()

@@ -9,9 +9,32 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["CEMOptimizer", "RandomShootingOptimizer", "truncated_normal"]
+__all__ = ["CEMOptimizer", "RandomShootingOptimizer", "rank_safe", "truncated_normal"]
 
 Objective = Callable[[torch.Tensor], torch.Tensor]
+
+
+def rank_safe(returns: torch.Tensor) -> torch.Tensor:
+    """``returns`` with every non-finite value (NaN, +-inf) made ``-inf``, so it ranks lowest.
+
+    ``topk`` and ``argmax`` rank NaN highest: a model that is NaN in some region would otherwise steer the
+    plan there.
+
+    Raises:
+        ValueError: every candidate of some problem is non-finite (no plan can be trusted).
+
+    Examples:
+        >>> rank_safe(torch.tensor([[1.0, float("nan"), 3.0]]))
+        tensor([[1., -inf, 3.]])
+    """
+    finite = torch.isfinite(returns)
+    if not bool(finite.any(-1).all()):
+        bad = int((~finite.any(-1)).sum())
+        raise ValueError(
+            f"all {returns.shape[-1]} candidate returns are non-finite (NaN or inf) for {bad} of "
+            f"{finite.shape[:-1].numel()} start states: the model or reward predicts non-finite values there"
+        )
+    return torch.where(finite, returns, torch.full_like(returns, float("-inf")))
 
 
 def truncated_normal(mean: torch.Tensor, std: torch.Tensor, sample_shape: tuple[int, ...], *, generator=None) -> torch.Tensor:
@@ -31,7 +54,8 @@ def truncated_normal(mean: torch.Tensor, std: torch.Tensor, sample_shape: tuple[
 
 @dataclass
 class RandomShootingOptimizer:
-    """MBBL's random shooting: ``num_candidates`` sequences i.i.d. ``U(low, high)``; the best one wins.
+    """MBBL's random shooting: ``num_candidates`` sequences i.i.d. ``U(low, high)``; the best one wins
+    (non-finite returns rank lowest, :func:`rank_safe`).
 
     Examples:
         >>> _ = torch.manual_seed(0)
@@ -56,7 +80,7 @@ class RandomShootingOptimizer:
         shape = (*batch_shape, self.num_candidates, horizon, action_dim)
         low_t, high_t = (torch.as_tensor(x, device=device, dtype=torch.float32) for x in (low, high))
         candidates = low_t + (high_t - low_t) * torch.rand(shape, device=device, generator=generator)
-        returns = objective(candidates)
+        returns = rank_safe(objective(candidates))
         best = returns.argmax(-1)  # (*B,)
         index = best[..., None, None, None].expand(*batch_shape, 1, horizon, action_dim)
         return candidates.gather(-3, index).squeeze(-3)
@@ -70,7 +94,7 @@ class CEMOptimizer:
     the variance capped so every sample stays within bounds (``min(var, (d/2)^2)``, ``d`` the distance of
     the mean to the nearer bound); the ``num_elites`` best give a new mean and variance, smoothed as
     ``alpha * old + (1 - alpha) * new``. It stops after ``iterations`` or once every variance is below
-    ``min_variance``, and returns the mean.
+    ``min_variance``, and returns the mean. Non-finite returns rank lowest (:func:`rank_safe`).
 
     Args:
         population / num_elites / iterations / alpha: as above (MBBL: 500, 50, 5, 0.1).
@@ -116,7 +140,7 @@ class CEMOptimizer:
             bound = torch.minimum(mean - low_t, high_t - mean)
             std = torch.minimum((bound / 2).pow(2), var).sqrt()
             samples = truncated_normal(mean, std, (self.population,), generator=generator)
-            returns = objective(samples)  # (*B, population)
+            returns = rank_safe(objective(samples))  # (*B, population)
             elite_idx = returns.topk(self.num_elites, dim=-1).indices
             elites = samples.gather(-3, elite_idx[..., None, None].expand(*batch_shape, self.num_elites, horizon, action_dim))
             mean = self.alpha * mean + (1 - self.alpha) * elites.mean(-3)

@@ -1,7 +1,11 @@
 """The one model-fitting routine every recipe uses."""
 from __future__ import annotations
 
+import copy
 import logging
+import math
+import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import torch
@@ -12,7 +16,7 @@ from torchrl.data import ReplayBuffer
 from torchrl_mbrl.modules.world_model import EnsembleWorldModel
 from torchrl_mbrl.objectives.dynamics import DynamicsLoss
 
-__all__ = ["DynamicsTrainer", "FitResult"]
+__all__ = ["DynamicsTrainer", "FitResult", "drop_nonfinite", "nonfinite_rows"]
 
 log = logging.getLogger(__name__)
 
@@ -26,6 +30,38 @@ class FitResult:
     val_mse: list[list[float]] = field(default_factory=list)  # per epoch, per member
     best_val_mse: list[float] | None = None
     elites: list[int] | None = None
+    diverged: bool = False  # the loss went non-finite: the last good weights were restored and the fit stopped
+
+
+def nonfinite_rows(data: TensorDictBase, keys: Sequence[NestedKey]) -> torch.Tensor:
+    """``(N,)`` bool: the rows of a flat batch with a NaN or inf in any of ``keys``."""
+    bad = torch.zeros(data.shape[0], dtype=torch.bool, device=data.device)
+    for key in keys:
+        value = data.get(key)
+        bad |= ~torch.isfinite(value.reshape(value.shape[0], -1)).all(-1)
+    return bad
+
+
+def drop_nonfinite(
+    data: TensorDictBase,
+    keys: Sequence[NestedKey] = ("observation", "action", ("next", "observation"), ("next", "reward")),
+) -> tuple[TensorDictBase, int]:
+    """``data`` (any batch shape, flattened) without its transitions that hold a NaN or inf in ``keys`` (those
+    present), and how many were dropped: the guard at a replay buffer's boundary, since one such row
+    poisons every model fitted on the buffer.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict(observation=torch.tensor([[0.0], [float("nan")], [1.0]]), batch_size=[3])
+        >>> kept, dropped = drop_nonfinite(td, ["observation"])
+        >>> kept.shape, dropped
+        (torch.Size([2]), 1)
+    """
+    flat = data.reshape(-1)
+    present = [k for k in keys if k in flat.keys(True)]
+    bad = nonfinite_rows(flat, present)
+    n_bad = int(bad.sum())
+    return (flat[~bad] if n_bad else flat), n_bad
 
 
 class DynamicsTrainer:
@@ -132,6 +168,13 @@ class DynamicsTrainer:
 
         The rows are indexed where ``data`` lives and copied to the model's device only if that differs."""
         rows = self._rows(data)
+        bad = nonfinite_rows(rows, self._row_keys())
+        if bool(bad.any()):
+            raise ValueError(
+                f"{int(bad.sum())} of {rows.shape[0]} transitions hold non-finite values (NaN or inf) in "
+                f"{list(self._row_keys())}; one such row makes the whole model NaN. Drop them before they reach "
+                "the buffer (torchrl_mbrl.trainers.drop_nonfinite)"
+            )
         n = rows.shape[0] - self.slice_len + 1  # training units: transitions or windows
         if n < 2:
             raise ValueError(f"need at least {self.slice_len + 1} transitions to fit a model, got {rows.shape[0]}")
@@ -158,6 +201,7 @@ class DynamicsTrainer:
         result = FitResult(epochs=0)
         best = self._val_mse(val) if n_val else None
         best_state = self._snapshot() if n_val else None
+        last_good = self._checkpoint()  # restored if the loss goes non-finite
         stale = 0
         for _ in range(epochs if epochs is not None else self.epochs):
             shuffle = torch.argsort(torch.rand(k, n_train, generator=self.generator), dim=1)
@@ -178,6 +222,17 @@ class DynamicsTrainer:
             self.total_epochs += 1
             result.train_loss.append(total / batches)
             self._log("model/train_loss", result.train_loss[-1])
+            if not math.isfinite(result.train_loss[-1]):
+                model.load_state_dict(last_good["model"])
+                self.optimizer.load_state_dict(last_good["optimizer"])
+                result.diverged = True
+                warnings.warn(
+                    f"DynamicsTrainer: the training loss became non-finite in epoch {result.epochs} of this fit; "
+                    "restored the weights of the last finite epoch and stopped (lower the learning rate or clip "
+                    "gradients with grad_clip=)", RuntimeWarning, stacklevel=2,
+                )
+                break
+            last_good = self._checkpoint()
             if not n_val:
                 continue
             mse = self._val_mse(val)
@@ -260,6 +315,10 @@ class DynamicsTrainer:
         for saved, p in zip(into, params):
             saved[members] = p.detach()[members]
         return into
+
+    def _checkpoint(self) -> dict:
+        return {"model": {k: v.detach().clone() for k, v in self.model.state_dict().items()},
+                "optimizer": copy.deepcopy(self.optimizer.state_dict())}
 
     @torch.no_grad()
     def _restore(self, state: list[torch.Tensor]) -> None:
