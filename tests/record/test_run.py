@@ -93,3 +93,42 @@ def test_bad_settings(tmp_path):
     with pytest.raises(ValueError, match="not a torchrl_mbrl.results"):
         (tmp_path / "bad.json").write_text('{"format": "other"}')
         RunResults.load(tmp_path / "bad.json")
+
+
+def test_a_damaged_checkpoint_is_named_and_the_run_marked_failed(tmp_path):
+    run = _run(tmp_path)
+    run.record(_batch([1, 1], [False, True]))
+    run.checkpoint({"net": torch.nn.Linear(2, 2)})
+    path = tmp_path / "run" / "checkpoint.pt"
+    path.write_bytes(path.read_bytes()[:100])  # truncated, as by a full disk or a kill mid-copy
+    resumed = _run(tmp_path, resume=True)
+    with pytest.raises(RuntimeError, match=f"the checkpoint {path} is damaged .* Delete it"):
+        resumed.restore({"net": torch.nn.Linear(2, 2)})
+    saved = RunResults.load(tmp_path / "run" / "results.json")
+    assert saved.status == "failed" and "damaged" in saved.error
+
+
+def test_checkpoints_hold_only_the_filled_rows_of_a_replay_buffer(tmp_path):
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    def buffer():
+        return TensorDictReplayBuffer(storage=LazyTensorStorage(100_000), batch_size=4)
+
+    def rows(start, n):
+        td = TensorDict(observation=torch.arange(start, start + n).float()[:, None].expand(n, 50).clone(), batch_size=[n])
+        td["next", "observation"] = td["observation"] + 1
+        return td
+
+    full = buffer()
+    full.extend(rows(0, 200))
+    run = _run(tmp_path)
+    run.record(_batch([1, 1], [False, True]))
+    run.checkpoint({"buffer": full})
+    # 200 rows x 101 floats, not 100k rows: well under the 40 MB of the preallocated storage
+    assert (tmp_path / "run" / "checkpoint.pt").stat().st_size < 1_000_000
+    restored = buffer()
+    _run(tmp_path, resume=True).restore({"buffer": restored})
+    assert len(restored) == 200 and torch.equal(restored[:]["observation"], full[:]["observation"])
+    restored.extend(rows(200, 10))  # writing goes on after the restored rows, as in the original
+    full.extend(rows(200, 10))
+    assert len(restored) == 210 and torch.equal(restored[:]["next", "observation"], full[:]["next", "observation"])

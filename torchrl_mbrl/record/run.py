@@ -1,6 +1,7 @@
 """One training run's bookkeeping: directory, logger, progress, episode returns, results file, checkpoints."""
 from __future__ import annotations
 
+import copy
 import logging
 import os
 import random
@@ -11,6 +12,7 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from torchrl.data import ReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import CSVLogger, WandbLogger
 from tqdm.auto import tqdm
@@ -45,7 +47,61 @@ def _set_rng_state(state: dict) -> None:
 def _state_of(obj: Any) -> Any:
     if isinstance(obj, EnvBase):  # an env's state is its RNG streams (see env_state_dict)
         return env_state_dict(obj)
+    if isinstance(obj, ReplayBuffer):
+        return _compact_buffer_state(obj.state_dict())
     return obj.state_dict() if hasattr(obj, "state_dict") else obj
+
+
+def _compact_buffer_state(state: dict) -> dict:
+    """A replay buffer's state with only its filled rows: a preallocated storage (e.g. 200k rows of
+    Humanoid-ET, about 0.6 GB) is mostly empty when checkpointed early."""
+    storage = state.get("_storage")
+    if not isinstance(storage, dict) or not isinstance(storage.get("_storage"), dict) or "_len" not in storage:
+        return state
+    rows = storage["_len"]
+    tensors = storage["_storage"]
+
+    sizes = {v.shape[0] for v in _leaves(tensors) if torch.is_tensor(v) and v.ndim}
+    if len(sizes) != 1 or rows >= min(sizes):
+        return state
+    size = sizes.pop()
+
+    def cut(tree):  # clone: a view would save its whole underlying storage
+        out = copy.copy(tree)  # keeps the state dict's type and metadata (the storage's batch size)
+        for k, v in tree.items():
+            out[k] = cut(v) if isinstance(v, dict) else v[:rows].clone() if torch.is_tensor(v) and v.ndim else v
+        return out
+
+    return {**state, "_storage": {**storage, "_storage": cut(tensors), "_rows_of": size}}
+
+
+def _expand_buffer_state(state: dict) -> dict:
+    """Undo :func:`_compact_buffer_state`: the filled rows back in a storage of the original size."""
+    storage = state.get("_storage")
+    if not isinstance(storage, dict) or "_rows_of" not in storage:
+        return state
+    size = storage["_rows_of"]
+
+    def pad(tree):
+        out = copy.copy(tree)
+        for k, v in tree.items():
+            if isinstance(v, dict):
+                out[k] = pad(v)
+            elif not (torch.is_tensor(v) and v.ndim):
+                out[k] = v
+            else:
+                full = v.new_zeros((size, *v.shape[1:]))
+                full[: v.shape[0]] = v
+                out[k] = full
+        return out
+
+    rest = {k: v for k, v in storage.items() if k != "_rows_of"}
+    return {**state, "_storage": {**rest, "_storage": pad(storage["_storage"])}}
+
+
+def _leaves(tree: dict):
+    for v in tree.values():
+        yield from _leaves(v) if isinstance(v, dict) else (v,)
 
 
 RUN_OPTIONS = ("run_dir", "logger", "wandb_project", "wandb_group", "wandb_mode", "resume", "checkpoint_every", "progress")
@@ -262,11 +318,21 @@ class Run:
             if self.resume:
                 log.info("resume requested but %s has no checkpoint: starting afresh", self.dir)
             return False
-        payload = torch.load(self.checkpoint_path, weights_only=False)
+        try:
+            payload = torch.load(self.checkpoint_path, weights_only=False)
+        except Exception as exc:  # a truncated or overwritten file: zip, pickle or EOF errors that name nothing
+            message = (
+                f"the checkpoint {self.checkpoint_path} is damaged ({type(exc).__name__}: {exc}); it cannot be "
+                "resumed. Delete it (and results.json) to start the run afresh, or restore a copy of it"
+            )
+            self.finish("failed", message)
+            raise RuntimeError(message) from exc
         for name, obj in state.items():
             saved = payload["objects"][name]
             if isinstance(obj, EnvBase):
                 load_env_state_dict(obj, saved)
+            elif isinstance(obj, ReplayBuffer):
+                obj.load_state_dict(_expand_buffer_state(saved))
             elif hasattr(obj, "load_state_dict"):
                 obj.load_state_dict(saved)
             else:
