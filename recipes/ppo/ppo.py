@@ -63,15 +63,14 @@ def train(cfg: DictConfig) -> RunResults:
     run.restore(state, collector)
 
     with run:
-        for batch in collector:  # collect one on-policy batch
+        for batch in run.collect(collector):  # collect one on-policy batch
             run.record(batch)
             start = time.perf_counter()
             metrics = update(batch)  # GAE, then clipped-surrogate epochs over minibatches
             collector.update_policy_weights_()
             n_updates = cfg.epochs * -(-batch.numel() // cfg.minibatch_size)
             run.log({**metrics, "time/updates_per_s": n_updates / (time.perf_counter() - start)})
-            if run.end_of_batch(state):
-                break
+            run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)
 
 

@@ -63,7 +63,7 @@ def train(cfg: DictConfig) -> RunResults:
     run.restore(state, collector)
 
     with run:
-        for batch in collector:  # collect
+        for batch in run.collect(collector):  # collect
             run.record(batch)
             buffer.extend(batch.reshape(-1))  # store
             if run.env_steps >= cfg.init_random_steps:  # update, utd_ratio gradient steps per env step
@@ -71,8 +71,7 @@ def train(cfg: DictConfig) -> RunResults:
                 for _ in range(n_updates):
                     metrics = update()
                 run.log({**metrics, "time/updates_per_s": n_updates / (time.perf_counter() - start)})
-            if run.end_of_batch(state):
-                break
+            run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)
 
 

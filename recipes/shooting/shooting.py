@@ -126,7 +126,7 @@ def train(cfg: DictConfig) -> RunResults:
 
     nonfinite_before = 0
     with run:
-        for batch in collector:  # collect: uniform random actions for init_random_steps, then the planner
+        for batch in run.collect(collector):  # uniform random actions for init_random_steps, then the planner
             run.record(batch)
             metrics = {}
             if (planning_s := timed_planner.lap()) is not None:  # seconds per action in this batch
@@ -144,8 +144,7 @@ def train(cfg: DictConfig) -> RunResults:
                 metrics.update({"model/final_train_loss": fit.train_loss[-1],
                                 "time/model_fit_s": time.perf_counter() - start})
             run.log(metrics)
-            if run.end_of_batch(state):
-                break
+            run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)
 
 

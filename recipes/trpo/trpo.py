@@ -65,14 +65,13 @@ def train(cfg: DictConfig) -> RunResults:
     run.restore(state, collector)
 
     with run:
-        for batch in collector:  # collect one on-policy batch
+        for batch in run.collect(collector):  # collect one on-policy batch
             run.record(batch)
             start = time.perf_counter()
             metrics = update(batch)  # GAE, one natural-gradient step, value epochs
             collector.update_policy_weights_()
             run.log({**metrics, "time/updates_per_s": 1.0 / (time.perf_counter() - start)})
-            if run.end_of_batch(state):
-                break
+            run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)
 
 

@@ -133,3 +133,18 @@ def test_pets_cem_learns_dm_control_cartpole_swingup_with_a_learned_reward(run_r
     assert result.config["reward"] == "auto" and result.config["action_repeat"] == 8
     assert len(result.episode_returns) == 20
     assert np.mean(result.episode_returns[-3:]) >= 350, result.episode_returns
+
+
+def test_resume_leaves_a_finished_run_alone_and_refuses_changed_settings(run_recipe, tmp_path):
+    tiny = ["env=Pendulum", "logger=none", *TINY["gt_rs"]]  # 400 steps
+    first = run_recipe("gt_rs", *tiny, run_dir=tmp_path / "run")
+    again = run_recipe("gt_rs", *tiny, "resume=true", run_dir=tmp_path / "run")
+    assert again.status == "finished" and again.env_steps == 400 and again.episode_steps == first.episode_steps
+    with pytest.raises(ValueError, match=r"other settings: population \(32 in the checkpoint, 20 now\), seed \(0 .*, 9 now\)"):
+        run_recipe("gt_rs", *tiny, "population=20", "seed=9", "resume=true", run_dir=tmp_path / "run")
+    longer = run_recipe("gt_rs", *[a for a in tiny if not a.startswith("total_steps")], "total_steps=600",
+                        "resume=true", run_dir=tmp_path / "run")  # a larger budget extends the run
+    assert longer.env_steps == 600 and longer.episode_steps == [200, 400, 600] and longer.config["total_steps"] == 600
+    with pytest.raises(ValueError, match="total_steps=200 is below the 600 env steps"):
+        run_recipe("gt_rs", *[a for a in tiny if not a.startswith("total_steps")], "total_steps=200", "resume=true",
+                   run_dir=tmp_path / "run")

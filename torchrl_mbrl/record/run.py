@@ -105,6 +105,10 @@ def _leaves(tree: dict):
 
 
 RUN_OPTIONS = ("run_dir", "logger", "wandb_project", "wandb_group", "wandb_mode", "resume", "checkpoint_every", "progress")
+#: The settings a resumed run may change; any other difference from the checkpoint's config is an error.
+#: ``total_steps`` may only grow (it extends a run).
+RESUMABLE_CHANGES = ("run_dir", "logger", "wandb_project", "wandb_group", "wandb_mode", "resume", "checkpoint_every",
+                     "progress", "total_steps")
 
 
 class Run:
@@ -327,6 +331,7 @@ class Run:
             )
             self.finish("failed", message)
             raise RuntimeError(message) from exc
+        self._check_resumed_config(payload["results"])
         for name, obj in state.items():
             saved = payload["objects"][name]
             if isinstance(obj, EnvBase):
@@ -338,7 +343,9 @@ class Run:
             else:
                 state[name] = saved
         _set_rng_state(payload["rng"])
+        requested = self.results
         self.results = payload["results"]
+        self.results.total_steps, self.results.config = requested.total_steps, requested.config
         metrics = self.results.metrics
         self._timed_before = (metrics.get("action_selection_total_s", 0.0), metrics.get("action_selections", 0))
         self._carry_return, self._carry_length = payload["carry"]
@@ -357,6 +364,20 @@ class Run:
         log.info("resumed %s at env step %d", self.dir, self.env_steps)
         return True
 
+    def _check_resumed_config(self, saved: RunResults) -> None:
+        """A resume runs the checkpoint's algorithm: only :data:`RESUMABLE_CHANGES` may differ."""
+        old, new = saved.config, self.results.config
+        changed = sorted(k for k in set(old) | set(new) if k not in RESUMABLE_CHANGES and old.get(k) != new.get(k))
+        if changed:
+            diffs = ", ".join(f"{k} ({old.get(k)!r} in the checkpoint, {new.get(k)!r} now)" for k in changed)
+            raise ValueError(
+                f"{self.dir} was run with other settings: {diffs}. Resume with the checkpoint's settings (only "
+                f"{', '.join(RESUMABLE_CHANGES)} may change), or start a new run_dir"
+            )
+        if self.results.total_steps < saved.env_steps:
+            raise ValueError(f"total_steps={self.results.total_steps} is below the {saved.env_steps} env steps "
+                             f"{self.dir} has already run; a resume can only extend a run")
+
     def _truncate_csv_logs(self, step: int) -> None:
         """Drop CSV rows written after the checkpoint, so the resumed run's logs have no duplicates."""
         for path in (self.dir / "logs" / "scalars").rglob("*.csv"):
@@ -366,21 +387,27 @@ class Run:
 
     # ---- the recipe's loop, whose body the recipe writes ----------------------------------------------------
     #     with run:
-    #         for batch in collector:
+    #         for batch in run.collect(collector):   # until total_steps (nothing for a finished run)
     #             run.record(batch)                 # env steps, finished episodes, progress
     #             ...                               # store, fit, update: the algorithm
     #             run.log(metrics)
-    #             if run.end_of_batch(state):       # checkpoint when due; True once the budget is spent
-    #                 break
+    #             run.end_of_batch(state)           # checkpoint when due
     #         return run.close(collector, state)
-    def end_of_batch(self, state: dict[str, Any]) -> bool:
-        """True once ``total_steps`` env steps are done (stop collecting); otherwise checkpoint ``state``
-        when due and return False."""
+    def collect(self, collector):
+        """The collector's batches until ``total_steps`` env steps are done; none for a run that is already
+        done (a finished run resumed with the same budget is left as it is)."""
         if self.done:
-            return True
-        if self.checkpoint_due():
+            log.info("%s has already run its %d env steps: nothing to do", self.dir, self.results.total_steps)
+            return
+        for batch in collector:
+            yield batch
+            if self.done:
+                return
+
+    def end_of_batch(self, state: dict[str, Any]) -> None:
+        """Checkpoint ``state`` when due (the last checkpoint is :meth:`close`'s)."""
+        if not self.done and self.checkpoint_due():
             self.checkpoint(state)
-        return False
 
     def close(self, collector, state: dict[str, Any]) -> RunResults:
         """Shut the collector down, take the final checkpoint and mark the run finished."""
