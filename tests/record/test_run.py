@@ -132,3 +132,11 @@ def test_checkpoints_hold_only_the_filled_rows_of_a_replay_buffer(tmp_path):
     restored.extend(rows(200, 10))  # writing goes on after the restored rows, as in the original
     full.extend(rows(200, 10))
     assert len(restored) == 210 and torch.equal(restored[:]["next", "observation"], full[:]["next", "observation"])
+
+
+def test_a_budget_that_is_not_whole_batches_is_refused_before_anything_runs(tmp_path):
+    config = {"env": "Pendulum", "seed": 0, "total_steps": 400, "frames_per_batch": 1000, "run_dir": str(tmp_path / "r")}
+    with pytest.raises(ValueError, match="total_steps=400 is not a multiple of frames_per_batch=1000.* take 1000 steps"):
+        Run.from_config(config, algorithm="gt_rs")
+    assert not (tmp_path / "r").exists()
+    Run.from_config({**config, "total_steps": 2000}, algorithm="gt_rs")

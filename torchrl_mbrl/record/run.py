@@ -181,10 +181,21 @@ class Run:
 
     @classmethod
     def from_config(cls, config: dict, *, algorithm: str) -> Run:
-        """A run from a recipe's flat config (``env``, ``seed``, ``total_steps`` and :data:`RUN_OPTIONS`)."""
+        """A run from a recipe's flat config (``env``, ``seed``, ``total_steps`` and :data:`RUN_OPTIONS`).
+
+        A collector runs whole batches, so ``total_steps`` must be a multiple of ``frames_per_batch`` (when the
+        config has one): otherwise the run would take and record more steps than its budget."""
         missing = [k for k in ("env", "seed", "total_steps", "run_dir") if k not in config]
         if missing:
             raise KeyError(f"the recipe config lacks {missing}")
+        steps, batch = config["total_steps"], config.get("frames_per_batch")
+        if isinstance(steps, int) and isinstance(batch, int) and batch > 0 and steps % batch:
+            below, above = steps // batch * batch, -(-steps // batch) * batch
+            raise ValueError(
+                f"total_steps={steps} is not a multiple of frames_per_batch={batch}: the collector runs whole "
+                f"batches, so the run would take {above} steps. Use total_steps={below or above} or {above}, or "
+                f"another frames_per_batch"
+            )
         options = {k: config[k] for k in RUN_OPTIONS if k in config}
         return cls(
             options.pop("run_dir"), algorithm=algorithm, env=config["env"], seed=config["seed"], config=config,
