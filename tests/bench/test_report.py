@@ -110,8 +110,9 @@ def test_report_lists_failed_runs_and_the_cli_writes_it(sweep_dir, tmp_path, cap
     report = (tmp_path / "r" / "report.md").read_text()
     assert "1 failed" in report and "ValueError: boom" in report
     assert "![Pendulum](curves/Pendulum.png)" in report
-    with pytest.raises(ValueError, match="unknown report setting.*folder"):
-        main(["report", f"folder={sweep_dir}"])
+    capsys.readouterr()
+    assert main(["report", f"folder={sweep_dir}"]) == 2  # a user error: one line, no traceback
+    assert "error: unknown report setting(s) folder" in capsys.readouterr().err
     with pytest.raises(FileNotFoundError, match="no sweep folder"):
         write_report(tmp_path / "missing")
 

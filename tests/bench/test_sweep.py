@@ -140,3 +140,33 @@ def test_a_run_held_by_another_process_is_waited_for_not_duplicated(tmp_path):
         assert worker.is_alive() and not (Path(job["run_dir"]) / "job.json").exists()
     worker.join(timeout=240)
     assert outcome["status"] == "finished" and outcome["attempts"] == 1
+
+
+def test_a_damaged_run_file_is_named_and_the_other_runs_go_on(tmp_path, capsys):
+    from torchrl_mbrl.bench import write_report
+    from torchrl_mbrl.bench.__main__ import main
+
+    run_sweep(tiny_sweep(tmp_path, "seeds=2", "jobs=2"))
+    damaged = tmp_path / "tiny" / "gt_rs" / "Pendulum" / "base" / "seed0" / "results.json"
+    damaged.write_text(damaged.read_text()[:50])  # truncated
+    job = tmp_path / "tiny" / "gt_rs" / "Pendulum" / "base" / "seed1" / "job.json"
+    assert main(["status", f"out={tmp_path}", "name=tiny", *TINY, "seeds=2"]) == 0
+    printed = capsys.readouterr().out
+    assert "damaged  gt_rs/Pendulum/base/seed0" in printed and "finished  gt_rs/Pendulum/base/seed1" in printed
+    summary = run_sweep(tiny_sweep(tmp_path, "seeds=2"))
+    assert list(summary.damaged) == ["gt_rs/Pendulum/base/seed0"] and str(damaged) in summary.damaged["gt_rs/Pendulum/base/seed0"]
+    assert summary.skipped == ["gt_rs/Pendulum/base/seed1"] and "DAMAGED gt_rs/Pendulum/base/seed0" in str(summary)
+    job.write_text("{not json")
+    report = (write_report(tmp_path / "tiny", curves=False) / "report.md").read_text()
+    assert "Damaged runs" in report and str(damaged) in report and str(job) in report
+
+
+def test_the_command_line_reports_user_errors_in_one_line(capsys):
+    from torchrl_mbrl.bench.__main__ import main
+
+    assert main(["--help"]) == 0 and "python -m torchrl_mbrl.bench run" in capsys.readouterr().out
+    assert main(["run", "algos=[foo]", "envs=[Pendulum]"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: unknown algorithm 'foo'; valid") and "Traceback" not in err and err.count("\n") == 1
+    assert main(["status", "config=/nonexistent/sweep.yaml"]) == 2
+    assert "error:" in capsys.readouterr().err

@@ -7,7 +7,9 @@
 
 ``run`` and ``status`` take the sweep settings of :class:`~torchrl_mbrl.bench.SweepConfig` as ``key=value``;
 ``report`` takes ``dir`` (the sweep folder; default ``out/name`` of the settings), ``to`` (default
-``<dir>/report``) and ``window``. ``run`` exits with status 1 if any run failed or was interrupted.
+``<dir>/report``) and ``window``. ``run`` exits with status 1 if any run failed, was interrupted or has a
+damaged ``results.json`` / ``job.json`` (named, not run; the others go on). A user error (an unknown setting,
+algorithm or env, a missing file, bad seeds) prints one line and exits with status 2; ``--help`` prints this.
 """
 from __future__ import annotations
 
@@ -44,12 +46,23 @@ def _report(args: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in ("-h", "--help", "help"):
+        print(__doc__)
+        return 0
     if not argv or argv[0] not in COMMANDS:
         print(__doc__)
         print(f"expected a command, one of: {', '.join(COMMANDS)}", file=sys.stderr)
         return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
-    command, args = argv[0], argv[1:]
+    try:
+        return _command(argv[0], argv[1:])
+    except (ValueError, KeyError, FileNotFoundError, yaml.YAMLError) as exc:  # the user's input: one line, no traceback
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"error: {message}", file=sys.stderr)
+        return 2
+
+
+def _command(command: str, args: list[str]) -> int:
     if command == "report":
         return _report(args)
     config = load_sweep_config(args)
@@ -62,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     summary = run_sweep(config)
     print(summary)
-    return 1 if summary.failed or summary.interrupted else 0
+    return 1 if summary.failed or summary.interrupted or summary.damaged else 0
 
 
 if __name__ == "__main__":

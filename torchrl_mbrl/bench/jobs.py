@@ -20,6 +20,7 @@ from typing import Any
 
 from torchrl_mbrl.bench.grid import Job
 from torchrl_mbrl.record import RunResults
+from torchrl_mbrl.record.results import DamagedFileError, read_json
 
 __all__ = ["JOB_FILE", "job_status", "read_job_record", "run_job"]
 
@@ -37,7 +38,7 @@ def _write_json(path: Path, data: dict) -> None:
 
 def read_job_record(run_dir: str | os.PathLike) -> dict[str, Any] | None:
     path = Path(run_dir) / JOB_FILE
-    return json.loads(path.read_text()) if path.exists() else None
+    return read_json(path) if path.exists() else None
 
 
 def _finished_results(run_dir: Path, total_steps: int) -> RunResults | None:
@@ -55,12 +56,28 @@ def _finished_results(run_dir: Path, total_steps: int) -> RunResults | None:
 
 def job_status(job: dict[str, Any]) -> str:
     """``finished``, ``failed``, ``interrupted`` (killed by a signal), ``running`` (started and not ended: still
-    going, or its sweep was killed) or ``pending``."""
+    going, or its sweep was killed), ``pending``, or ``damaged`` (its ``results.json`` or ``job.json`` cannot
+    be read: :func:`damaged_file` says which)."""
     run_dir = Path(job["run_dir"])
-    if _finished_results(run_dir, job["total_steps"]) is not None:
-        return "finished"
-    record = read_job_record(run_dir)
+    try:
+        if _finished_results(run_dir, job["total_steps"]) is not None:
+            return "finished"
+        record = read_job_record(run_dir)
+    except DamagedFileError:
+        return "damaged"
     return record["status"] if record else "pending"
+
+
+def damaged_file(run_dir: str | os.PathLike) -> str | None:
+    """What is damaged in a run folder (the message naming the file), or None."""
+    for name in ("results.json", JOB_FILE):
+        path = Path(run_dir) / name
+        if path.exists():
+            try:
+                read_json(path) if name == JOB_FILE else RunResults.load(path)
+            except DamagedFileError as exc:
+                return str(exc)
+    return None
 
 
 def _error_tail(log: Path, lines: int = 20) -> str:

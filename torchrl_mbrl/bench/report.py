@@ -34,6 +34,7 @@ from torchrl_mbrl.bench.jobs import JOB_FILE
 from torchrl_mbrl.bench.metrics import action_seconds, final_performance, learning_curve, mean_std, real_time
 from torchrl_mbrl.suite import ENV_NAMES, env_spec
 from torchrl_mbrl.record import RunResults
+from torchrl_mbrl.record.results import DamagedFileError, read_json
 
 __all__ = ["RunRecord", "collect_runs", "display_name", "paper_results", "write_report"]
 
@@ -85,8 +86,15 @@ def collect_runs(sweep_dir: str | Path) -> list[RunRecord]:
     dirs = {p.parent for p in sweep_dir.rglob(JOB_FILE)} | {p.parent for p in sweep_dir.rglob("results.json")}
     for run_dir in sorted(dirs):
         job_path, results_path = run_dir / JOB_FILE, run_dir / "results.json"
-        record = json.loads(job_path.read_text()) if job_path.exists() else None
-        results = RunResults.load(results_path) if results_path.exists() else None
+        try:
+            record = read_json(job_path) if job_path.exists() else None
+            results = RunResults.load(results_path) if results_path.exists() else None
+        except DamagedFileError as exc:  # reported as damaged, named; the other runs go on
+            parts = run_dir.relative_to(sweep_dir).parts
+            algo, env = (parts + ("?", "?"))[:2]
+            seed = parts[-1].removeprefix("seed") if parts else ""
+            records.append(RunRecord(algo, env, int(seed) if seed.isdigit() else -1, {}, "damaged", None, str(exc), run_dir))
+            continue
         if record:
             job = record["job"]
             algo, env, seed, axes = job["algo"], job["env"], job["seed"], job["axes"]
@@ -396,6 +404,10 @@ def _status_section(records: list[RunRecord]) -> str:
     if failed:
         lines.append("\nFailed runs:\n")
         lines += [f"- `{r.run_dir.name}` {r.algo} {r.env} {r.variant}: {(r.error or '?').splitlines()[-1]}" for r in failed]
+    damaged = [r for r in records if r.status == "damaged"]
+    if damaged:
+        lines.append("\nDamaged runs (left out of the tables):\n")
+        lines += [f"- {r.error}" for r in damaged]
     return "\n".join(lines)
 
 

@@ -18,7 +18,7 @@ from tqdm.auto import tqdm
 
 from torchrl_mbrl.bench.config import SweepConfig
 from torchrl_mbrl.bench.grid import Job, expand_grid
-from torchrl_mbrl.bench.jobs import job_status
+from torchrl_mbrl.bench.jobs import damaged_file, job_status
 from torchrl_mbrl.bench.launchers import launch
 
 __all__ = ["SweepSummary", "run_sweep"]
@@ -35,12 +35,15 @@ class SweepSummary:
     failed: dict[str, str] = field(default_factory=dict)  # key -> error
     interrupted: list[str] = field(default_factory=list)  # killed by a signal: the next call resumes them
     not_run: list[str] = field(default_factory=list)  # failed earlier and retry_failed=false
+    damaged: dict[str, str] = field(default_factory=dict)  # key -> which file cannot be read (not run)
 
     def __str__(self) -> str:
         lines = [f"{len(self.finished)} finished, {len(self.skipped)} already finished, {len(self.failed)} failed"
                  + (f", {len(self.interrupted)} interrupted" if self.interrupted else "")
-                 + (f", {len(self.not_run)} failed earlier (not retried)" if self.not_run else "")]
+                 + (f", {len(self.not_run)} failed earlier (not retried)" if self.not_run else "")
+                 + (f", {len(self.damaged)} damaged (not run)" if self.damaged else "")]
         lines += [f"FAILED {key}: {error.splitlines()[-1] if error else '?'}" for key, error in self.failed.items()]
+        lines += [f"DAMAGED {key}: {message}" for key, message in self.damaged.items()]
         return "\n".join(lines)
 
 
@@ -57,6 +60,9 @@ def run_sweep(config: SweepConfig) -> SweepSummary:
             summary.skipped.append(job.key)
         elif status == "failed" and not config.retry_failed:
             summary.not_run.append(job.key)
+        elif status == "damaged":  # the other runs go on; this one waits for the user
+            summary.damaged[job.key] = damaged_file(job.run_dir) or "unreadable run files"
+            log.warning("run %s not started: %s", job.key, summary.damaged[job.key])
         else:
             todo.append(job)
     if config.dry_run:

@@ -9,7 +9,22 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RESULTS_FORMAT", "RunResults", "final_performance", "library_versions"]
+__all__ = ["RESULTS_FORMAT", "DamagedFileError", "RunResults", "final_performance", "library_versions"]
+
+
+class DamagedFileError(ValueError):
+    """A run's JSON file (``results.json``, ``job.json``) that cannot be read: the message names the file."""
+
+
+def read_json(path: str | os.PathLike) -> dict:
+    """A JSON object from ``path``, or :class:`DamagedFileError` naming the file (truncated, overwritten...)."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DamagedFileError(f"{path} is damaged ({exc}): delete it to let the run start again, or restore a copy") from None
+    if not isinstance(data, dict):
+        raise DamagedFileError(f"{path} is damaged (not a JSON object): delete it or restore a copy")
+    return data
 
 RESULTS_FORMAT = "torchrl_mbrl.results/1"
 
@@ -91,10 +106,13 @@ class RunResults:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> RunResults:
-        data = json.loads(Path(path).read_text())
+        data = read_json(path)
         if data.get("format") != RESULTS_FORMAT:
             raise ValueError(f"{path}: not a {RESULTS_FORMAT} results file (format {data.get('format')!r})")
-        return cls(**data)
+        try:
+            return cls(**data)
+        except TypeError as exc:  # missing or unknown fields
+            raise DamagedFileError(f"{path} is damaged ({exc}): delete it or restore a copy") from None
 
 
 def final_performance(result: RunResults, window: int = 5000) -> float:
