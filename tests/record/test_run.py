@@ -140,3 +140,19 @@ def test_a_budget_that_is_not_whole_batches_is_refused_before_anything_runs(tmp_
         Run.from_config(config, algorithm="gt_rs")
     assert not (tmp_path / "r").exists()
     Run.from_config({**config, "total_steps": 2000}, algorithm="gt_rs")
+
+
+def test_wandb_ids_are_unique_per_run_folder_and_stable_across_resumes(tmp_path, monkeypatch):
+    import torchrl_mbrl.record.run as run_module
+
+    made = []
+
+    class FakeWandb:  # records what the run asks wandb for
+        def __init__(self, **kwargs):
+            made.append(kwargs)
+
+    monkeypatch.setattr(run_module, "WandbLogger", FakeWandb)
+    for folder, resume in (("sweep_a/noise", False), ("sweep_a/noise", True), ("sweep_b/noise", False)):
+        Run(tmp_path / folder, algorithm="sac", env="Pendulum", seed=0, total_steps=10, logger="wandb", resume=resume)
+    ids = [m["id"] for m in made]
+    assert ids[0] == ids[1] != ids[2] and all(m["resume"] == "allow" for m in made)

@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import copy
+import hashlib
 import logging
 import os
+import re
 import random
 import time
 from pathlib import Path
@@ -102,6 +104,19 @@ def _expand_buffer_state(state: dict) -> dict:
 def _leaves(tree: dict):
     for v in tree.values():
         yield from _leaves(v) if isinstance(v, dict) else (v,)
+
+
+def wandb_run_id(run_dir: str | os.PathLike, name: str) -> str:
+    """A wandb run id unique to ``run_dir`` and stable across resumes: ``name`` plus a digest of the folder.
+
+    Examples:
+        >>> wandb_run_id("runs/a", "sac-Pendulum-seed0") == wandb_run_id("runs/a", "sac-Pendulum-seed0")
+        True
+        >>> wandb_run_id("runs/a", "x") != wandb_run_id("runs/b", "x")
+        True
+    """
+    digest = hashlib.sha1(str(Path(run_dir).resolve()).encode()).hexdigest()[:10]
+    return re.sub(r"[^A-Za-z0-9_-]", "_", f"{name}-{digest}")  # wandb ids take no "/" (dmc/<task>) and the like
 
 
 RUN_OPTIONS = ("run_dir", "logger", "wandb_project", "wandb_group", "wandb_mode", "resume", "checkpoint_every", "progress")
@@ -220,9 +235,10 @@ class Run:
         if mode not in ("offline", "online"):
             raise ValueError(f"unknown wandb_mode {mode!r}; valid: offline, online")
         name = f"{self.results.algorithm}-{self.results.env}-seed{self.results.seed}"
+        # one wandb run per run folder, the same across resumes (variants and sweeps share names, not folders)
         return WandbLogger(
             exp_name=name, save_dir=str(self.dir), project=project, group=group, offline=mode == "offline",
-            config=self.results.config, id=name if self.resume else None, resume="allow" if self.resume else None,
+            config=self.results.config, id=wandb_run_id(self.dir, name), resume="allow",
         )
 
     def log(self, metrics: dict[str, float], step: int | None = None) -> None:
