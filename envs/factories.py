@@ -6,6 +6,7 @@ import inspect
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from tensordict.utils import NestedKey
+from torchrl.data import Bounded, Unbounded
 from torchrl.envs import EnvBase
 
 from torchrl_mbrl.envs import (
@@ -146,23 +147,14 @@ def imagined_env(model: torch.nn.Module, name: str, *, reward: str = "analytic",
         >>> env.imagine(torch.zeros(4, 3), torch.zeros(4, 10, 1)).shape
         torch.Size([4])
     """
-    from torchrl.data import Bounded, Unbounded
-
     if reward not in ("analytic", "learned"):
         raise ValueError(f"unknown reward {reward!r}; valid: analytic, learned")
     d = env_spec(name)
-    device = kwargs.get("device")
-    spec_device = device if device is not None else _model_device(model)
-    return ImaginedEnv(
+    return ImaginedEnv(  # the leaf specs are rebuilt on the imagined env's device
         model,
         reward=None if reward == "learned" else RewardFunction(d),
         termination=TerminationFunction(d),  # all False where the env never terminates
-        observation_spec=Unbounded((d.observation_dim,), dtype=torch.float32, device=spec_device),
-        action_spec=Bounded(-1.0, 1.0, (d.action_dim,), dtype=torch.float32, device=spec_device),
+        observation_spec=Unbounded((d.observation_dim,), dtype=torch.float32),
+        action_spec=Bounded(-1.0, 1.0, (d.action_dim,), dtype=torch.float32),
         **kwargs,
     )
-
-
-def _model_device(model: torch.nn.Module) -> torch.device:
-    param = next(iter(model.parameters()), None)
-    return param.device if param is not None else torch.device("cpu")
