@@ -53,8 +53,8 @@ def make_env(
         action_noise: sigma_a, noise added to the action before the simulator and the control cost.
         noise_distribution: ``"uniform"`` (U(-sigma, sigma), MBBL's) or ``"gaussian"`` (N(0, sigma^2)).
         device: where the returned tensors live.
-        **options: ``horizon`` (transitions per episode), ``num_threads`` or ``termination_grace`` (see
-            :class:`~torchrl_mbrl.envs.Episode`).
+        **options: ``horizon`` (transitions per episode), ``num_threads``, ``termination_grace`` or
+            ``grace_rule`` (see :class:`~torchrl_mbrl.envs.Episode`).
 
     Returns:
         a :class:`~torchrl_mbrl.envs.DefinitionEnv`, wrapped in a ``TransformedEnv`` with the noise

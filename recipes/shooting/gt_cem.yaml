@@ -31,7 +31,9 @@ frames_per_batch: 1000      # env steps between log/checkpoint points (no learni
 # termination handling in imagination: ignore | mask | penalty (the paper's appendix schemes)
 termination: ignore
 termination_penalty: 1.0
+reward_observation: current    # current: r(o_t, a_t) | next: r(o_t+1, a_t); MBBL's planners score r(o_t, a_t)
 termination_grace: 0        # env steps an -ET episode goes on past its termination (the paper's scheme E)
+grace_rule: first           # first: ends termination_grace steps after the first terminal step (MBBL's delayed_walker) | consecutive: after termination_grace + 1 terminal steps in a row
 
 # run bookkeeping (torchrl_mbrl.record.Run)
 run_dir: runs/${algorithm}/${env}/seed${seed}

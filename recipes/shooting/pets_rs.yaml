@@ -18,6 +18,7 @@ activation: swish
 weight_decay: [2.5e-5, 5.0e-5, 7.5e-5, 7.5e-5, 1.0e-4]
 propagation: expectation    # expectation (E) | fixed_model (TS-inf) | random_model (TS-1) | distribution (DS)
 sample_aleatoric: false
+whiten_targets: false       # PETS: raw deltas, only the inputs whitened
 reward: auto                # auto (analytic where the env has one, else learned) | analytic | learned (a reward head)
 num_particles: 1
 model_lr: 1.0e-3
@@ -25,6 +26,9 @@ model_batch_size: 32
 model_epochs: 5             # per refit (after every batch)
 holdout_ratio: 0.0
 max_holdout: 5000
+holdout_from: all           # all | newest (hold out from the newest batch only)
+early_stopping: true        # with a hold-out: stop on it and keep the best weights (PETS: no hold-out)
+train_on: first_episode     # POPLIN: each 1000-step iteration stores (and trains on) its first episode only | all
 buffer_size: 200000
 
 # planner: random shooting, U(-1, 1) candidate sequences
@@ -38,14 +42,17 @@ cem_min_variance: 1.0e-3
 horizon: 30
 autocast: false             # true: bfloat16 model forward while planning (ImaginedEnv's autocast)
 
-# data: uniform random steps first, then one episode per batch (default 1000 steps; see env_overrides)
+# data, as POPLIN's MBExp: 1000 uniform random steps (ninit_rollouts x task_hor) that all train, then iterations of
+# 1000 env steps (task_hor) of which the first episode is stored (train_on); every step counts in the budget
 init_random_steps: 1000
 frames_per_batch: 1000
 
 # termination handling in imagination: ignore | mask | penalty (the paper's appendix schemes)
 termination: ignore
 termination_penalty: 1.0
+reward_observation: next    # current: r(o_t, a_t) | next: r(o_t+1, a_t); PETS's MPC cost scores the predicted next observation
 termination_grace: 0        # env steps an -ET episode goes on past its termination (the paper's scheme E)
+grace_rule: first           # first: ends termination_grace steps after the first terminal step (MBBL's delayed_walker) | consecutive: after termination_grace + 1 terminal steps in a row
 
 # run bookkeeping (torchrl_mbrl.record.Run)
 run_dir: runs/${algorithm}/${env}/seed${seed}

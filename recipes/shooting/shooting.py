@@ -18,57 +18,137 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase, InitTracker, TransformedEnv
 
-from torchrl_mbrl.envs import ImaginedEnv, RewardFunction, TerminationFunction, add_noise
+from torchrl_mbrl.envs import GRACE_RULES, REWARD_OBSERVATIONS, TERMINATION_HANDLING, ImaginedEnv, RewardFunction, TerminationFunction, add_noise
 from torchrl_mbrl.envs.dm_control import dm_control_env
 from torchrl_mbrl.envs.mujoco_sim import MujocoSimulator
-from torchrl_mbrl.modules import EnsembleWorldModel
+from torchrl_mbrl.modules import PROPAGATIONS, EnsembleWorldModel
+from torchrl_mbrl.modules.activations import ACTIVATIONS
 from torchrl_mbrl.planners import CEMOptimizer, MPCPlanner, RandomShootingOptimizer
-from torchrl_mbrl.record import Run, RunResults, apply_env_overrides, command_line_keys
+from torchrl_mbrl.record import (
+    Run, RunResults, RunSettings, apply_env_overrides, check_config, command_line_keys, exit_on_config_error, setting,
+)
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import env_spec, ground_truth_dynamics, make_env
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, ground_truth_dynamics, make_env
 from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
 
 HERE = Path(__file__).resolve().parent
 log = logging.getLogger(__name__)
+VARIANTS = ("rs", "pets_rs", "pets_cem", "gt_rs", "gt_cem")
+MODELS = ("probabilistic", "deterministic", "ground_truth")
 REWARDS = ("auto", "analytic", "learned")
+OPTIMIZERS = ("cem", "random_shooting")
+HOLDOUT_SOURCES = ("all", "newest")  # the whole buffer, or the newest batch only (MBBL's RS)
+TRAINING_DATA = ("all", "first_episode")  # what of a planned batch is stored: all of it, or its first episode (PETS)
+# the learned model's keys: the ground-truth variants' configs leave them out
+MODEL_KEYS = ("num_members", "hidden_sizes", "activation", "weight_decay", "propagation", "sample_aleatoric",
+              "whiten_targets", "model_lr",
+              "model_batch_size", "model_epochs", "holdout_ratio", "max_holdout", "holdout_from", "early_stopping",
+              "train_on", "buffer_size", "init_random_steps")
 
 
-def make_task(cfg: DictConfig, seed: int, device: torch.device) -> tuple[EnvBase, object]:
+def _is_task(name: str) -> bool:
+    return name in ENV_NAMES or (name.startswith("dmc/") and "-" in name)
+
+
+@dataclass
+class ShootingSettings(RunSettings):
+    """The keys of the variants' YAML files: their types, ranges and choices (the values are the YAML's)."""
+
+    algorithm: str = setting(choices=VARIANTS)
+    env: str = setting(valid=_is_task, valid_text="an MBBL env (" + ", ".join(ENV_NAMES) + ") or dmc/<domain>-<task>")
+    action_repeat: int = setting(ge=1)
+    # dynamics
+    model: str = setting(choices=MODELS)
+    num_members: int = setting(ge=1, required=False)
+    hidden_sizes: list[int] = setting(ge=1, required=False)
+    activation: str = setting(choices=ACTIVATIONS, required=False)
+    weight_decay: float | list[float] = setting(ge=0, required=False)  # one value, or one per layer
+    propagation: str = setting(choices=PROPAGATIONS, required=False)
+    sample_aleatoric: bool = setting(required=False)
+    whiten_targets: bool = setting(required=False)
+    reward: str = setting(choices=REWARDS)
+    num_particles: int = setting(ge=1)
+    model_lr: float = setting(gt=0, required=False)
+    model_batch_size: int = setting(ge=1, required=False)
+    model_epochs: int = setting(ge=1, required=False)
+    holdout_ratio: float = setting(ge=0, lt=1, required=False)
+    max_holdout: int = setting(ge=0, required=False)
+    holdout_from: str = setting(choices=HOLDOUT_SOURCES, required=False)
+    train_on: str = setting(choices=TRAINING_DATA, required=False)
+    early_stopping: bool = setting(required=False)
+    buffer_size: int = setting(ge=1, required=False)
+    # planner
+    optimizer: str = setting(choices=OPTIMIZERS)
+    population: int = setting(ge=1)
+    num_elites: int = setting(ge=1)
+    cem_iterations: int = setting(ge=1)
+    cem_alpha: float = setting(ge=0, le=1)
+    cem_init_variance: float = setting(gt=0)
+    cem_min_variance: float = setting(ge=0)
+    horizon: int = setting(ge=1)
+    autocast: bool = setting()
+    # data and termination
+    init_random_steps: int = setting(ge=0, required=False)
+    frames_per_batch: int = setting(ge=1)
+    termination: str = setting(choices=TERMINATION_HANDLING)
+    termination_penalty: float = setting(ge=0)
+    reward_observation: str = setting(choices=REWARD_OBSERVATIONS)
+    termination_grace: int = setting(ge=0)
+    grace_rule: str = setting(choices=GRACE_RULES)
+
+    def relations(self):
+        yield from super().relations()
+        learned, dmc = self.model != "ground_truth", self.env.startswith("dmc/")
+        if learned:
+            yield from (f"{key}: missing (model={self.model} learns a model)" for key in MODEL_KEYS
+                        if getattr(self, key) is None)
+        elif dmc or self.reward == "learned":
+            yield f"model=ground_truth: needs an MBBL env with its analytic reward (env={self.env}, reward={self.reward})"
+        if dmc and self.reward == "analytic":
+            yield f"reward=analytic: {self.env} has no analytic reward here; use reward=learned (or auto)"
+        if not dmc and self.action_repeat != 1:
+            yield f"action_repeat={self.action_repeat}: the suite's envs keep MBBL's own frame skip; use 1"
+        if self.optimizer == "cem" and self.num_elites > self.population:
+            yield f"num_elites={self.num_elites}: at most population={self.population}"
+        layers = None if self.hidden_sizes is None else len(self.hidden_sizes) + 1
+        if learned and isinstance(self.weight_decay, list) and layers is not None and len(self.weight_decay) != layers:
+            yield (f"weight_decay={self.weight_decay}: one value, or one per layer ({layers} for hidden_sizes="
+                   f"{self.hidden_sizes})")
+
+
+def make_task(cfg: ShootingSettings, seed: int, device: torch.device) -> tuple[EnvBase, object]:
     """The real env and its suite definition (``None`` for a dm_control task: no analytic reward here)."""
     if cfg.env.startswith("dmc/"):
         env = dm_control_env(cfg.env, action_repeat=cfg.action_repeat, seed=seed, device=device)
         return add_noise(env, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, seed=seed), None
-    if cfg.action_repeat != 1:
-        raise ValueError(f"action_repeat={cfg.action_repeat}: the suite's envs keep MBBL's own frame skip (use 1)")
     env = make_env(cfg.env, seed=seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device,
-                   termination_grace=cfg.termination_grace)
+                   termination_grace=cfg.termination_grace, grace_rule=cfg.grace_rule)
     return env, env_spec(cfg.env)
 
 
-def make_optimizer(cfg: DictConfig) -> CEMOptimizer | RandomShootingOptimizer:
+def make_optimizer(cfg: ShootingSettings) -> CEMOptimizer | RandomShootingOptimizer:
     if cfg.optimizer == "cem":
         return CEMOptimizer(
             population=cfg.population, num_elites=cfg.num_elites, iterations=cfg.cem_iterations,
             alpha=cfg.cem_alpha, init_variance=cfg.cem_init_variance, min_variance=cfg.cem_min_variance,
         )
-    if cfg.optimizer == "random_shooting":
-        return RandomShootingOptimizer(num_candidates=cfg.population)
-    raise ValueError(f"unknown optimizer {cfg.optimizer!r}; valid: cem, random_shooting")
+    return RandomShootingOptimizer(num_candidates=cfg.population)
 
 
-def train(cfg: DictConfig) -> RunResults:
+def train(cfg: ShootingSettings) -> RunResults:
     """One run of the variant ``cfg.algorithm``; ``cfg`` as :func:`configure` leaves it (env overrides merged)."""
-    run = Run.from_config(OmegaConf.to_container(cfg, resolve=True), algorithm=cfg.algorithm)
+    run = Run.from_config(cfg.to_dict(), algorithm=cfg.algorithm)
     env_seed, planner_seed, model_seed = spawn_seeds(cfg.seed, 3)  # one independent stream each
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
@@ -76,11 +156,7 @@ def train(cfg: DictConfig) -> RunResults:
     # the real env; InitTracker marks episode starts so the planner drops those rows' warm start
     env, definition = make_task(cfg, env_seed, device)
     env = env.append_transform(InitTracker()) if isinstance(env, TransformedEnv) else TransformedEnv(env, InitTracker())
-    if cfg.reward not in REWARDS:
-        raise ValueError(f"unknown reward {cfg.reward!r}; valid: {', '.join(REWARDS)}")
     learn_reward = cfg.reward == "learned" or (cfg.reward == "auto" and definition is None)
-    if definition is None and not learn_reward:
-        raise ValueError(f"{cfg.env} has no analytic reward here: use reward=learned (or auto)")
 
     # dynamics: an ensemble refit on the replay buffer after every batch, or the true simulator
     learned = cfg.model != "ground_truth"
@@ -89,18 +165,18 @@ def train(cfg: DictConfig) -> RunResults:
         model = EnsembleWorldModel(
             obs_dim, act_dim, num_members=cfg.num_members, hidden_sizes=tuple(cfg.hidden_sizes),
             activation=cfg.activation, probabilistic=cfg.model == "probabilistic",
-            weight_decay=tuple(cfg.weight_decay) if OmegaConf.is_list(cfg.weight_decay) else cfg.weight_decay,
+            weight_decay=tuple(cfg.weight_decay) if isinstance(cfg.weight_decay, list) else cfg.weight_decay,
             propagation=cfg.propagation, sample_aleatoric=cfg.sample_aleatoric, learn_reward=learn_reward,
+            whiten_targets=cfg.whiten_targets,
         ).to(device)
         trainer = DynamicsTrainer(
             model, lr=cfg.model_lr, batch_size=cfg.model_batch_size, epochs=cfg.model_epochs,
-            holdout_ratio=cfg.holdout_ratio, max_holdout=cfg.max_holdout, bootstrap=cfg.num_members > 1,
+            holdout_ratio=cfg.holdout_ratio, max_holdout=cfg.max_holdout, early_stopping=cfg.early_stopping,
+            bootstrap=cfg.num_members > 1,
             logger=run.logger, seed=model_seed,
         )
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
     else:
-        if definition is None or learn_reward:
-            raise ValueError(f"model=ground_truth needs an MBBL suite env with its analytic reward, got env={cfg.env}")
         model = ground_truth_dynamics(cfg.env)
         if isinstance(model.simulator, MujocoSimulator) and device.type != "cpu":
             raise ValueError("the MuJoCo ground-truth model runs on the CPU: use device=cpu")
@@ -109,14 +185,15 @@ def train(cfg: DictConfig) -> RunResults:
     imagined = ImaginedEnv(
         model, env=env, reward=None if learn_reward else RewardFunction(definition),
         termination=None if definition is None else TerminationFunction(definition),
-        termination_handling=cfg.termination, termination_penalty=cfg.termination_penalty, autocast=cfg.autocast,
+        termination_handling=cfg.termination, termination_penalty=cfg.termination_penalty,
+        reward_observation=cfg.reward_observation, autocast=cfg.autocast,
         device=device,
     )
     planner = MPCPlanner(imagined, make_optimizer(cfg), horizon=cfg.horizon, num_particles=cfg.num_particles,
                          warm_start=cfg.optimizer == "cem", seed=planner_seed)
     timed_planner = run.time_actions(planner)
     collector = Collector(
-        env, timed_planner, frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device,
+        env, timed_planner, frames_per_batch=run.collector_frames, total_frames=-1, device=device,
         init_random_frames=cfg.init_random_steps if learned else 0,
     )
     state = {"env": env, "planner": planner}
@@ -134,13 +211,19 @@ def train(cfg: DictConfig) -> RunResults:
             metrics["plan/nonfinite_returns"] = planner.nonfinite_returns - nonfinite_before  # ranked lowest
             nonfinite_before = planner.nonfinite_returns
             if learned:
+                if cfg.train_on == "first_episode" and run.env_steps > run.random_steps:
+                    batch = first_episode(batch)  # POPLIN's MBExp: only an iteration's first rollout trains
                 transitions, rejected = drop_nonfinite(batch)  # one NaN row would poison every refit
                 if rejected:
                     log.warning("rejected %d transitions with non-finite values at env step %d", rejected, run.env_steps)
                 metrics["data/rejected_transitions"] = rejected
-                buffer.extend(transitions)  # store
                 start = time.perf_counter()
-                fit = trainer.fit(buffer)  # refit the model on every transition so far
+                if cfg.holdout_from == "newest":  # MBBL's RS: hold out from the new batch, then store it
+                    fit = trainer.fit(buffer, newest=transitions)
+                    buffer.extend(transitions)
+                else:
+                    buffer.extend(transitions)  # store
+                    fit = trainer.fit(buffer)  # refit the model on every transition so far
                 metrics.update({"model/final_train_loss": fit.train_loss[-1],
                                 "time/model_fit_s": time.perf_counter() - start})
             run.log(metrics)
@@ -148,16 +231,25 @@ def train(cfg: DictConfig) -> RunResults:
         return run.close(collector, state)
 
 
-def configure(cfg: DictConfig, command_line: list[str] = ()) -> DictConfig:
+def first_episode(batch):
+    """The transitions of a batch (time last) up to and including its first episode end (all if none ends)."""
+    done = batch.get(("next", "done")).reshape(batch.shape)
+    ends = done.nonzero()
+    return batch if not len(ends) else batch[..., : int(ends[0, -1]) + 1]
+
+
+def configure(cfg: DictConfig, command_line: list[str] = ()) -> ShootingSettings:
     """The variant's config with its ``env_overrides.yaml`` entry for ``cfg.env`` merged in, except the keys
-    the command line set."""
-    return apply_env_overrides(cfg, HERE / "env_overrides.yaml", section=cfg.algorithm,
-                               explicit=command_line_keys(command_line))
+    the command line set; validated (every key's type, range and choices, one message per bad key)."""
+    cfg = apply_env_overrides(cfg, HERE / "env_overrides.yaml", section=cfg.algorithm,
+                              explicit=command_line_keys(command_line))
+    return check_config(cfg, ShootingSettings, name=cfg.algorithm)
 
 
 @hydra.main(config_path=".", config_name="pets_cem", version_base=None)
 def main(cfg: DictConfig) -> None:
-    train(configure(cfg, HydraConfig.get().overrides.task))
+    with exit_on_config_error():  # bad settings: one line per key, exit status 2
+        train(configure(cfg, HydraConfig.get().overrides.task))
 
 
 if __name__ == "__main__":

@@ -10,27 +10,43 @@ Logs ``train/episode_return`` (and ``train/loss_*``, ``time/updates_per_s``) aga
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import hydra
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate, TD3Loss
 
-from torchrl_mbrl.suite import env_spec, make_env
 from torchrl_mbrl.modules import deterministic_actor, q_network
-from torchrl_mbrl.record import Run, RunResults
+from torchrl_mbrl.record import OffPolicySettings, Run, RunResults, check_config, exit_on_config_error, setting
+from torchrl_mbrl.seeding import spawn_seeds
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
 
 
-def train(cfg: DictConfig) -> RunResults:
-    run = Run.from_config(OmegaConf.to_container(cfg, resolve=True), algorithm="td3")
+@dataclass
+class TD3Settings(OffPolicySettings):
+    """The keys of ``config.yaml``: their types and ranges (the values are the YAML's); the shared ones are
+    :class:`~torchrl_mbrl.record.OffPolicySettings`."""
+
+    env: str = setting(choices=ENV_NAMES)
+    exploration_noise: float = setting(ge=0)
+    policy_noise: float = setting(ge=0)
+    noise_clip: float = setting(ge=0)
+    policy_delay: int = setting(ge=1)
+
+
+def train(cfg: TD3Settings) -> RunResults:
+    run = Run.from_config(cfg.to_dict(), algorithm="td3")
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
 
     env = make_env(cfg.env, seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
+    eval_env = make_env(cfg.env, seed=spawn_seeds(cfg.seed, 3)[2], obs_noise=cfg.obs_noise,
+                        action_noise=cfg.action_noise, device=device)  # its own initial states, as rlkit's
     spec = env_spec(cfg.env)
     sizes = dict(hidden_sizes=tuple(cfg.hidden_sizes), activation=cfg.activation)
     actor = deterministic_actor(spec.observation_dim, spec.action_dim, **sizes).to(device)
@@ -69,11 +85,11 @@ def train(cfg: DictConfig) -> RunResults:
         return metrics
 
     collector = Collector(
-        env, run.time_actions(explore), frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device,
+        env, run.time_actions(explore), frames_per_batch=run.collector_frames, total_frames=-1, device=device,
         init_random_frames=cfg.init_random_steps,
     )
     state = {"actor": actor, "loss": loss, "optim_actor": optim_actor, "optim_critic": optim_critic,
-             "buffer": buffer, "env": env, "updates": updates}
+             "buffer": buffer, "env": env, "eval_env": eval_env, "updates": updates}
     if run.restore(state, collector):
         updates = state["updates"]
 
@@ -81,19 +97,27 @@ def train(cfg: DictConfig) -> RunResults:
         for batch in run.collect(collector):  # collect
             run.record(batch)
             buffer.extend(batch.reshape(-1))  # store
-            if run.env_steps >= cfg.init_random_steps:  # update, utd_ratio gradient steps per env step
+            if run.env_steps > max(cfg.init_random_steps, cfg.warmup_steps):  # update, utd_ratio steps per env step
                 start, n_updates = time.perf_counter(), max(1, int(cfg.utd_ratio * batch.numel()))
                 metrics = {}
                 for _ in range(n_updates):
                     metrics.update(update())
                 run.log({**metrics, "time/updates_per_s": n_updates / (time.perf_counter() - start)})
+            if cfg.eval_every and run.env_steps % cfg.eval_every == 0:  # the deterministic policy, rlkit's eval
+                run.evaluate(actor, eval_env, steps=cfg.eval_steps)
             run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)
 
 
+def configure(cfg: DictConfig, command_line: list[str] = ()) -> TD3Settings:
+    """The composed config, validated: every key's type, range and choices (one message per bad key)."""
+    return check_config(cfg, TD3Settings, name="td3")
+
+
 @hydra.main(config_path=".", config_name="config", version_base=None)
 def main(cfg: DictConfig) -> None:
-    train(cfg)
+    with exit_on_config_error():  # bad settings: one line per key, exit status 2
+        train(configure(cfg))
 
 
 if __name__ == "__main__":

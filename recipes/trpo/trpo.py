@@ -1,8 +1,10 @@
 """TRPO on the MBBL suite: torchrl_mbrl's TRPOLoss (natural gradient, line search) with TorchRL's GAE.
 
-Trust Region Policy Optimization, Schulman et al. 2015, https://arxiv.org/abs/1502.05477. Each batch of
-2000 env steps: GAE advantages, one natural-gradient actor step within ``max_kl``, then the value
-network regressed on the GAE targets. Actions are clipped to [-1, 1] on their way into the env.
+Trust Region Policy Optimization, Schulman et al. 2015, https://arxiv.org/abs/1502.05477, as MBBL ran it.
+Each batch of 2000 env steps: GAE advantages (no bootstrap at episode ends), one natural-gradient actor step
+within ``max_kl``, then 20 full-batch Adam steps of the value network on the GAE targets. Both networks see
+observations whitened with cumulative stats (updated after each batch). The Gaussian sample goes to the env
+unclipped (the control cost sees the raw action); ``clip_actions=true`` clips it to [-1, 1] first.
 
     python recipes/trpo/trpo.py env=CartPole seed=0 total_steps=200000
 
@@ -13,29 +15,47 @@ Logs ``train/episode_return`` (and ``train/kl``, ``train/surrogate_improvement``
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import hydra
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torchrl.collectors import Collector
 from torchrl.envs import ClipTransform, TransformedEnv
 from torchrl.objectives import ValueEstimators
 
-from torchrl_mbrl.suite import env_spec, make_env
-from torchrl_mbrl.modules import gaussian_actor, value_network
+from torchrl_mbrl.modules import RunningMoments, gaussian_actor, value_network
 from torchrl_mbrl.objectives import TRPOLoss
-from torchrl_mbrl.record import Run, RunResults
+from torchrl_mbrl.record import OnPolicySettings, Run, RunResults, check_config, exit_on_config_error, setting
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
 
 
-def train(cfg: DictConfig) -> RunResults:
-    run = Run.from_config(OmegaConf.to_container(cfg, resolve=True), algorithm="trpo")
+@dataclass
+class TRPOSettings(OnPolicySettings):
+    """The keys of ``config.yaml``: their types and ranges (the values are the YAML's); the shared ones are
+    :class:`~torchrl_mbrl.record.OnPolicySettings`."""
+
+    env: str = setting(choices=ENV_NAMES)
+    max_kl: float = setting(gt=0)
+    damping: float = setting(ge=0)
+    cg_iters: int = setting(ge=1)
+    max_backtracks: int = setting(ge=1)
+    value_minibatch_size: int | None = setting(ge=1)  # None: full batch
+
+
+def train(cfg: TRPOSettings) -> RunResults:
+    run = Run.from_config(cfg.to_dict(), algorithm="trpo")
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
 
+    # env: raw Gaussian actions, as MBBL's (optionally clipped)
     env = make_env(cfg.env, seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
-    env = TransformedEnv(env, ClipTransform(in_keys_inv=["action"], out_keys_inv=["action"], low=-1.0, high=1.0))
+    if cfg.clip_actions:
+        env = TransformedEnv(env, ClipTransform(in_keys_inv=["action"], out_keys_inv=["action"], low=-1.0, high=1.0))
     spec = env_spec(cfg.env)
-    sizes = dict(hidden_sizes=tuple(cfg.hidden_sizes), activation=cfg.activation)
+    moments = RunningMoments(spec.observation_dim).to(device)  # one whitener in front of both networks
+    sizes = dict(hidden_sizes=tuple(cfg.hidden_sizes), activation=cfg.activation,
+                 whitener=moments if cfg.observation_norm else None)
     actor = gaussian_actor(spec.observation_dim, spec.action_dim, init_log_std=cfg.init_log_std, **sizes).to(device)
     critic = value_network(spec.observation_dim, **sizes).to(device)
 
@@ -44,15 +64,17 @@ def train(cfg: DictConfig) -> RunResults:
         max_backtracks=cfg.max_backtracks, entropy_coeff=cfg.entropy_coeff,
     )
     loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
-    optim_critic = torch.optim.Adam(critic.parameters(), lr=cfg.value_lr)
+    optim_critic = torch.optim.Adam(critic.parameters(), lr=cfg.value_lr, betas=(0.5, 0.99), eps=1e-4)  # MBBL's
 
     def update(batch) -> dict[str, torch.Tensor]:
+        if not cfg.bootstrap_truncated:  # MBBL: no value bootstrap at any episode end, time limits included
+            batch.set(("next", "terminated"), batch.get(("next", "done")).clone())
         with torch.no_grad():
             loss.value_estimator(batch)
         flat = batch.reshape(-1)
         stats = loss.update_actor(flat)
         for _ in range(cfg.value_epochs):
-            for idx in torch.randperm(flat.numel(), device=device).split(cfg.value_minibatch_size):
+            for idx in torch.randperm(flat.numel(), device=device).split(cfg.value_minibatch_size or flat.numel()):
                 critic_loss = loss(flat[idx])["loss_critic"]
                 optim_critic.zero_grad()
                 critic_loss.backward()
@@ -60,8 +82,8 @@ def train(cfg: DictConfig) -> RunResults:
         return {"train/kl": stats["kl"], "train/surrogate_improvement": stats["improvement"],
                 "train/step_fraction": stats["step_fraction"], "train/loss_critic": critic_loss}
 
-    collector = Collector(env, run.time_actions(actor), frames_per_batch=cfg.frames_per_batch, total_frames=-1, device=device)
-    state = {"actor": actor, "critic": critic, "optim_critic": optim_critic, "env": env}
+    collector = Collector(env, run.time_actions(actor), frames_per_batch=run.collector_frames, total_frames=-1, device=device)
+    state = {"actor": actor, "critic": critic, "optim_critic": optim_critic, "moments": moments, "env": env}
     run.restore(state, collector)
 
     with run:
@@ -69,15 +91,22 @@ def train(cfg: DictConfig) -> RunResults:
             run.record(batch)
             start = time.perf_counter()
             metrics = update(batch)  # GAE, one natural-gradient step, value epochs
+            moments.update_from(batch)  # the next batch is whitened with every observation so far
             collector.update_policy_weights_()
             run.log({**metrics, "time/updates_per_s": 1.0 / (time.perf_counter() - start)})
             run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)
 
 
+def configure(cfg: DictConfig, command_line: list[str] = ()) -> TRPOSettings:
+    """The composed config, validated: every key's type, range and choices (one message per bad key)."""
+    return check_config(cfg, TRPOSettings, name="trpo")
+
+
 @hydra.main(config_path=".", config_name="config", version_base=None)
 def main(cfg: DictConfig) -> None:
-    train(cfg)
+    with exit_on_config_error():  # bad settings: one line per key, exit status 2
+        train(configure(cfg))
 
 
 if __name__ == "__main__":

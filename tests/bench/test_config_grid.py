@@ -36,6 +36,9 @@ def test_config_file_then_command_line(tmp_path):
         (["envs=[Cheetah]"], "unknown env 'Cheetah'; valid: Pendulum.*Humanoid-ET"),
         (["seeds=0"], "seeds must be a count >= 1"),
         (["seeds=[1,1]"], "distinct seeds"),
+        (["seeds=true"], "seeds must be a count >= 1 or a list of distinct seeds >= 0, got True"),
+        (["jobs=true"], "jobs must be an integer >= 0, got True"),
+        (["retry_failed=maybe"], "retry_failed must be true or false, got 'maybe'"),
         (["obs_noise=[-0.1]"], r"obs_noise must be a list of noise levels >= 0, got \[-0.1\]"),
         (["launcher=kubernetes"], "unknown launcher 'kubernetes'; valid: local, ray, slurm"),
         (["noise_mode=both"], "unknown noise_mode 'both'; valid: one_at_a_time, product"),
@@ -81,12 +84,15 @@ def test_noise_axis_runs_each_level_alone_or_the_product(tmp_path):
 
 def test_schemes_pick_the_env_variant_and_the_planning_rule(tmp_path):
     jobs = expand_grid(sweep("algos=[pets_cem]", "envs=[Hopper,Ant-ET]", "schemes=[A,B,C,D,E]", tmp_path=tmp_path))
-    table = {(j.env, j.axes["scheme"]): (j.settings["termination"], j.settings["termination_grace"]) for j in jobs}
+    table = {(j.env, j.axes["scheme"]): (j.settings["termination"], j.settings["reward_observation"],
+                                         j.settings["termination_grace"]) for j in jobs}
     assert table == {
-        ("Hopper", "A"): ("ignore", 0), ("Hopper-ET", "B"): ("penalty", 0), ("Hopper-ET", "C"): ("mask", 0),
-        ("Hopper-ET", "D"): ("ignore", 0), ("Hopper-ET", "E"): ("mask", 100),
-        ("Ant", "A"): ("ignore", 0), ("Ant-ET", "B"): ("penalty", 0), ("Ant-ET", "C"): ("mask", 0),
-        ("Ant-ET", "D"): ("ignore", 0), ("Ant-ET", "E"): ("mask", 100),
+        ("Hopper", "A"): ("ignore", "current", 0), ("Hopper-ET", "B"): ("ignore", "next", 0),
+        ("Hopper-ET", "C"): ("mask", "current", 0), ("Hopper-ET", "D"): ("ignore", "current", 0),
+        ("Hopper-ET", "E"): ("mask", "current", 100),
+        ("Ant", "A"): ("ignore", "current", 0), ("Ant-ET", "B"): ("ignore", "next", 0),
+        ("Ant-ET", "C"): ("mask", "current", 0), ("Ant-ET", "D"): ("ignore", "current", 0),
+        ("Ant-ET", "E"): ("mask", "current", 100),
     }
 
 

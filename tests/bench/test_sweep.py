@@ -45,18 +45,61 @@ def test_sweep_runs_skips_finished_and_records_failures(tmp_path):
     assert_complete(after, 3)
     assert all(after[k].wall_clock_s == before[k].wall_clock_s for k in before), "finished runs were rerun"
 
-    # a run that crashes is recorded with its error and exit status; the sweep goes on
-    broken = load_sweep_config([f"out={tmp_path}", "name=bad", *TINY[:3], "seeds=1", "envs=[Pendulum,CartPole]",
-                                "overrides.gt_rs={population: 20, horizon: 5, frames_per_batch: 200, optimizer: newton}"])
-    summary = run_sweep(broken)
-    assert sorted(summary.failed) == ["gt_rs/CartPole/base/seed0", "gt_rs/Pendulum/base/seed0"]
-    record = json.loads((tmp_path / "bad" / "gt_rs" / "Pendulum" / "base" / "seed0" / "job.json").read_text())
-    assert record["status"] == "failed" and record["returncode"] != 0
-    assert "unknown optimizer 'newton'; valid: cem, random_shooting" in record["error"]
-    assert job_status(record["job"]) == "failed"
-    skipped = run_sweep(load_sweep_config([f"out={tmp_path}", "name=bad", *TINY[:3], "seeds=1", "envs=[Pendulum,CartPole]",
-                                           "overrides.gt_rs={optimizer: newton}", "retry_failed=false"]))
+    # bad settings in overrides are refused by the recipe's own schema before anything runs
+    with pytest.raises(ValueError, match=r"(?s)1 invalid recipe setting.*nothing was run:\n  gt_rs: optimizer='newton': "
+                                         r"expected one of cem, random_shooting \(runs Pendulum/base, CartPole/base\)"):
+        run_sweep(load_sweep_config([f"out={tmp_path}", "name=bad", *TINY[:3], "seeds=1", "envs=[Pendulum,CartPole]",
+                                     "overrides.gt_rs={optimizer: newton}"]))
+    assert not (tmp_path / "bad").exists()
+
+
+def crash_recipes(tmp_path: Path) -> Path:
+    """A recipes folder with one recipe that fails as a run would: valid settings, then an error mid-run."""
+    folder = tmp_path / "recipes" / "crash"
+    folder.mkdir(parents=True)
+    (folder / "config.yaml").write_text(
+        "env: Pendulum\nseed: 0\ntotal_steps: 10\nobs_noise: 0.0\naction_noise: 0.0\ndevice: cpu\nrun_dir: runs/x\n"
+        "logger: none\nwandb_project: p\nwandb_group: null\nwandb_mode: offline\nresume: false\ncheckpoint_every: 0\n"
+        "progress: false\nhydra: {run: {dir: '${run_dir}'}, output_subdir: null}\n")
+    (folder / "crash.py").write_text(
+        "import hydra\nfrom dataclasses import dataclass\n"
+        "from torchrl_mbrl.record import RunSettings, check_config, exit_on_config_error\n\n"
+        "@dataclass\nclass CrashSettings(RunSettings):\n    pass\n\n"
+        "def configure(cfg, command_line=()):\n    return check_config(cfg, CrashSettings, name='crash')\n\n"
+        "@hydra.main(config_path='.', config_name='config', version_base=None)\ndef main(cfg):\n"
+        "    with exit_on_config_error():\n        settings = configure(cfg)\n"
+        "    raise RuntimeError(f'the model diverged on {settings.env} at step 0')\n\n"
+        "if __name__ == '__main__':\n    main()\n")
+    return tmp_path / "recipes"
+
+
+def test_a_failed_run_is_recorded_with_the_recipes_own_error(tmp_path):
+    sweep = load_sweep_config([f"out={tmp_path}", "name=crash", f"recipes_dir={crash_recipes(tmp_path)}", "algos=[crash]",
+                               "envs=[Pendulum,CartPole]", "total_steps=10"])
+    summary = run_sweep(sweep)
+    assert sorted(summary.failed) == ["crash/CartPole/base/seed0", "crash/Pendulum/base/seed0"]
+    record = json.loads((tmp_path / "crash" / "crash" / "Pendulum" / "base" / "seed0" / "job.json").read_text())
+    assert record["status"] == "failed" and record["returncode"] != 0 and job_status(record["job"]) == "failed"
+    assert record["error"] == "RuntimeError: the model diverged on Pendulum at step 0"
+    assert "FAILED crash/Pendulum/base/seed0: RuntimeError: the model diverged on Pendulum at step 0" in str(summary)
+    assert "HYDRA_FULL_ERROR" not in str(summary)
+    skipped = run_sweep(load_sweep_config([*sweep_args(sweep), "retry_failed=false"]))
     assert len(skipped.not_run) == 2 and not skipped.failed
+
+
+def sweep_args(sweep) -> list[str]:
+    return [f"out={sweep.out}", f"name={sweep.name}", f"recipes_dir={sweep.recipes_dir}", "algos=[crash]",
+            "envs=[Pendulum,CartPole]", "total_steps=10"]
+
+
+def test_a_run_a_leftover_process_finished_is_recorded_finished(tmp_path):
+    run_sweep(tiny_sweep(tmp_path, "seeds=1"))
+    job = tmp_path / "tiny" / "gt_rs" / "Pendulum" / "base" / "seed0" / "job.json"
+    record = json.loads(job.read_text())
+    job.write_text(json.dumps({**record, "status": "running", "returncode": None}))  # as a killed sweep leaves it
+    summary = run_sweep(tiny_sweep(tmp_path, "seeds=1"))
+    assert summary.skipped == ["gt_rs/Pendulum/base/seed0"]
+    assert json.loads(job.read_text())["status"] == "finished", "job.json still says running"
 
 
 def test_sweep_killed_midway_and_restarted_loses_and_duplicates_nothing(tmp_path):

@@ -278,3 +278,25 @@ def test_a_reward_module_is_registered_with_the_env():
     env = ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=learned, **_pendulum_specs())
     assert any(k.startswith("reward_module.") for k in env.state_dict())
     assert env.imagine(torch.randn(2, 3), torch.rand(2, 4, 1)).shape == (2,)
+
+
+def test_scheme_b_scores_the_predicted_next_observation_with_no_mask_and_no_penalty():
+    """PETS's ET planning objective (POPLIN's gym_fhopper cost): every step scores r(o_{t+1}, a_t), whose alive
+    bonus says whether the prediction is alive; nothing is masked and nothing extra is subtracted."""
+    from torchrl_mbrl.envs import RewardFunction
+
+    model = ground_truth_dynamics("Hopper-ET")
+    env = imagined_env(model, "Hopper-ET", termination_handling="ignore", reward_observation="next")
+    obs = torch.zeros(6, 11)
+    obs[:, 0] = torch.linspace(0.6, 1.3, 6)  # heights on both sides of the terminal boundary (0.7)
+    actions = torch.rand(6, 4, 3, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    returns, trajectory = env.imagine(obs, actions, return_trajectory=True)
+    reward = RewardFunction(env_spec("Hopper-ET"))
+    nxt = trajectory["next", "observation"]
+    expected = reward(nxt, trajectory["action"], nxt)
+    torch.testing.assert_close(trajectory["next", "reward"].squeeze(-1), expected.reshape(6, 4))
+    torch.testing.assert_close(returns, expected.reshape(6, 4).sum(-1))
+    current = imagined_env(model, "Hopper-ET", termination_handling="ignore").imagine(obs, actions)
+    assert not torch.allclose(current, returns), "the default scores the current observation"
+    with pytest.raises(ValueError, match="unknown reward_observation 'previous'; valid: current, next"):
+        imagined_env(model, "Hopper-ET", reward_observation="previous")

@@ -94,6 +94,26 @@ def test_et_envs_terminate_on_their_rule(name):
     assert env_spec(name).termination(last, torch)
 
 
+@pytest.mark.parametrize(("rule", "ends_at"), [("first", 3), ("consecutive", 5)])
+def test_the_grace_counts_from_the_first_terminal_step_or_over_consecutive_ones(rule, ends_at):
+    """Scheme E's two readings: MBBL's delayed_walker counter (from the first terminal step, never reset) and the
+    one where an agent that recovers goes on (the episode ends after grace + 1 terminal steps in a row)."""
+    import dataclasses
+
+    import numpy as np
+
+    from torchrl_mbrl.envs import Episode
+
+    script = iter([True, False, True, True, True, True, True])  # terminal observations, step by step
+    definition = dataclasses.replace(env_spec("Hopper-ET"), termination=lambda obs, xp: next(script))
+    episode = Episode(definition, termination_grace=2, grace_rule=rule)
+    episode.reset(np.random.default_rng(0))
+    ended = [episode.step(np.zeros(3))[2] for _ in range(6)]
+    assert ended.index(True) + 1 == ends_at
+    with pytest.raises(ValueError, match="unknown grace_rule 'last'; valid: first, consecutive"):
+        Episode(definition, grace_rule="last")
+
+
 def test_termination_grace_runs_past_the_boundary():
     """Scheme E: the episode goes on ``termination_grace`` steps after the rule first fires."""
     plain = random_rollout(make_env("Hopper-ET", seed=5), 1000)

@@ -1,7 +1,6 @@
 """Run a recipe's ``train(cfg)`` in-process, its config composed by Hydra as on the command line."""
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pytest
@@ -13,21 +12,16 @@ RECIPES = find_recipes(Path(__file__).resolve().parents[2] / "recipes")
 
 
 def load_recipe(algo: str):
-    script = RECIPES[algo].script
-    spec = importlib.util.spec_from_file_location(f"recipe_{script.stem}", script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return RECIPES[algo].module()
 
 
 def compose_config(algo: str, overrides: list[str]):
-    """The config the recipe's command line would build: Hydra's composition, then, for a recipe with
-    per-env defaults, its own ``configure`` (the env overrides the command line beats)."""
+    """The settings the recipe's command line would build: Hydra's composition, then the recipe's own
+    ``configure`` (per-env defaults the command line beats, validation)."""
     recipe = RECIPES[algo]
     with initialize_config_dir(config_dir=str(recipe.config.parent), version_base=None):
         cfg = compose(config_name=recipe.config.stem, overrides=overrides)
-    configure = getattr(load_recipe(algo), "configure", None)
-    return configure(cfg, overrides) if configure is not None else cfg
+    return recipe.module().configure(cfg, overrides)
 
 
 @pytest.fixture

@@ -9,9 +9,11 @@ from hydra.errors import ConfigCompositionException
 from torchrl_mbrl.record import Run, RunResults
 
 TINY = {
-    "sac": ["total_steps=400", "init_random_steps=200", "frames_per_batch=200", "batch_size=32", "utd_ratio=0.25"],
-    "td3": ["total_steps=400", "init_random_steps=200", "frames_per_batch=200", "batch_size=32", "utd_ratio=0.25"],
-    "ppo": ["total_steps=400", "frames_per_batch=200", "epochs=2"],
+    "sac": ["total_steps=400", "init_random_steps=200", "warmup_steps=200", "frames_per_batch=200", "batch_size=32",
+            "utd_ratio=0.25", "eval_every=200", "eval_steps=300"],
+    "td3": ["total_steps=400", "init_random_steps=200", "warmup_steps=200", "frames_per_batch=200", "batch_size=32",
+            "utd_ratio=0.25", "eval_every=200", "eval_steps=300"],
+    "ppo": ["total_steps=400", "frames_per_batch=200", "epochs=2", "value_epochs=3"],
     "trpo": ["total_steps=400", "frames_per_batch=200", "value_epochs=1"],
 }
 
@@ -25,10 +27,16 @@ def test_smoke(run_recipe, tmp_path, algo):
     assert saved.algorithm == algo and saved.config["env"] == "Pendulum" and "torch" in saved.versions
     assert (tmp_path / algo / "logs" / "scalars" / "train" / "episode_return.csv").read_text().startswith("200,")
     assert (tmp_path / algo / "checkpoint.pt").exists()
-    # the policy's calls after the random-action phase are timed (the real-time test of the harness)
+    # the policy's calls after the random-action phase are timed (the real-time test of the harness), one per
+    # step: the collector's probe call on creation is not an action
     random_steps = 200 if algo in ("sac", "td3") else 0
-    assert 400 - random_steps <= saved.metrics["action_selections"] <= 401 - random_steps
+    assert saved.metrics["action_selections"] == 400 - random_steps
     assert 0 < saved.metrics["action_selection_s"] < 1
+    if algo in ("sac", "td3"):  # rlkit's evaluation: whole deterministic episodes (300 steps: one, the rest cut)
+        assert saved.metric_stream == "eval" and saved.eval_steps == [200, 400] and saved.eval_lengths == [200, 200]
+        assert saved.final_performance() == pytest.approx(saved.eval_returns[-1])
+    else:
+        assert saved.metric_stream == "train" and not saved.eval_steps
 
 
 def test_unknown_config_key_is_rejected(recipe_config):

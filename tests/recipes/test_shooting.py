@@ -30,13 +30,11 @@ def test_smoke(run_recipe, tmp_path, algo):
 
 
 def test_env_overrides_apply_unless_given_on_the_command_line(recipe_config):
-    from omegaconf import OmegaConf
-
     assert recipe_config("gt_cem", ["env=HalfCheetah"]).horizon == 100
     assert recipe_config("gt_cem", ["env=HalfCheetah", "horizon=7"]).horizon == 7
-    assert recipe_config("pets_cem", ["env=Reacher"]).frames_per_batch == 50
+    assert recipe_config("pets_cem", ["env=Hopper"]).horizon == 100
     assert recipe_config("pets_rs", ["env=HalfCheetah"]).horizon == 30  # the variants' sections are separate
-    assert OmegaConf.to_container(recipe_config("gt_cem", []))["horizon"] == 30
+    assert recipe_config("gt_cem", []).to_dict()["horizon"] == 30
 
 
 def test_every_variant_runs_one_script_with_its_own_config():
@@ -51,7 +49,8 @@ def test_every_variant_runs_one_script_with_its_own_config():
 
 
 def test_resume_gives_the_same_actions_and_logs(run_recipe, tmp_path, monkeypatch):
-    common = ["env=Pendulum", "logger=csv", "checkpoint_every=400", *TINY["pets_cem"][1:], "total_steps=800"]
+    common = ["env=Pendulum", "logger=csv", "checkpoint_every=400", *TINY["pets_cem"][1:], "total_steps=800",
+              "frames_per_batch=200"]
     straight = run_recipe("pets_cem", *common, run_dir=tmp_path / "straight")
     original = Run.record
 
@@ -68,7 +67,7 @@ def test_resume_gives_the_same_actions_and_logs(run_recipe, tmp_path, monkeypatc
     resumed = run_recipe("pets_cem", *common, "resume=true", run_dir=tmp_path / "killed")
     assert resumed.episode_returns == straight.episode_returns
     # action timing adds up across the resume (the steps 400-600 of the killed run are redone, not double counted)
-    assert abs(resumed.metrics["action_selections"] - straight.metrics["action_selections"]) <= 1
+    assert resumed.metrics["action_selections"] == straight.metrics["action_selections"] == 800 - 200
     a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)["objects"]
     b = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)["objects"]
     assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
@@ -81,13 +80,15 @@ def test_resume_gives_the_same_actions_and_logs(run_recipe, tmp_path, monkeypatc
         assert [l.split(",")[0] for l in lines_a] == [l.split(",")[0] for l in lines_b]
 
 
-def test_pets_cem_solves_cartpole_within_ten_episodes(run_recipe):
-    """Paper: 199.5 at 200k steps. A 5-member PE ensemble (2x64 here, for CPU cost) and a 200-sample CEM."""
+def test_pets_cem_solves_cartpole_within_two_iterations(run_recipe):
+    """Paper: 199.5 at 200k steps. POPLIN's protocol (1000-step iterations, the first episode of each trains)
+    with a 5-member PE ensemble (2x64 here, for CPU cost) and a 200-sample CEM: after 200 random steps and one
+    iteration (seed 0: 45, 158, 170, 187, 184), the second iteration's five episodes all score 200."""
     result = run_recipe(
-        "pets_cem", "env=CartPole", "logger=none", "total_steps=1200", "init_random_steps=200", "population=200",
+        "pets_cem", "env=CartPole", "logger=none", "total_steps=2200", "init_random_steps=200", "population=200",
         "num_elites=20", "cem_iterations=3", "horizon=15", "hidden_sizes=[64,64]", "weight_decay=0", "model_epochs=20",
     )
-    assert len(result.episode_returns) <= 10 and max(result.episode_returns) >= 190, result.episode_returns
+    assert len(result.episode_returns) == 11 and np.mean(result.episode_returns[-5:]) >= 190, result.episode_returns
 
 
 @pytest.mark.parametrize(
@@ -148,3 +149,33 @@ def test_resume_leaves_a_finished_run_alone_and_refuses_changed_settings(run_rec
     with pytest.raises(ValueError, match="total_steps=200 is below the 600 env steps"):
         run_recipe("gt_rs", *[a for a in tiny if not a.startswith("total_steps")], "total_steps=200", "resume=true",
                    run_dir=tmp_path / "run")
+
+
+def test_random_steps_are_exactly_the_configured_number_whatever_the_batch(run_recipe, monkeypatch):
+    """RS's 10,000 random steps with 3,000-step batches, in small: a collector decides per batch, so 500 random
+    steps with 300-step batches were 600; now the planner acts from step 500 on and the first fit sees 500 rows."""
+    from torchrl_mbrl.trainers import DynamicsTrainer
+
+    fitted_on, fit = [], DynamicsTrainer.fit
+    monkeypatch.setattr(DynamicsTrainer, "fit", lambda self, buffer, **kw: fitted_on.append(len(buffer)) or fit(self, buffer, **kw))
+    result = run_recipe("rs", "env=Pendulum", "logger=none", "init_random_steps=500", "frames_per_batch=300",
+                        "total_steps=1400", "holdout_from=all", *FAST)
+    assert result.metrics["action_selections"] == 1400 - 500
+    assert fitted_on == [500, 800, 1100, 1400], "the random phase is a batch of its own; the last batch is short"
+    assert result.env_steps == 1400 and result.episode_steps == [200, 400, 600, 800, 1000, 1200, 1400]
+
+
+def test_pets_stores_only_the_first_episode_of_each_iteration(run_recipe, monkeypatch, tmp_path):
+    """POPLIN's MBExp: every random step trains, then each iteration (1000 steps, here 600) collects episodes but
+    only its first one is added to the training set; every step counts in the budget."""
+    from torchrl_mbrl.trainers import DynamicsTrainer
+
+    fitted_on, fit = [], DynamicsTrainer.fit
+    monkeypatch.setattr(DynamicsTrainer, "fit", lambda self, buffer, **kw: fitted_on.append(len(buffer)) or fit(self, buffer, **kw))
+    result = run_recipe("pets_rs", "env=Pendulum", "logger=none", "init_random_steps=200", "frames_per_batch=600",
+                        "total_steps=1400", "weight_decay=0", *FAST)
+    assert fitted_on == [200, 400, 600] and result.env_steps == 1400 and len(result.episode_returns) == 7
+    fitted_on.clear()
+    run_recipe("pets_rs", "env=Pendulum", "logger=none", "init_random_steps=200", "frames_per_batch=600",
+               "total_steps=1400", "weight_decay=0", "train_on=all", *FAST, run_dir=tmp_path / "all")
+    assert fitted_on == [200, 800, 1400]

@@ -134,12 +134,34 @@ def test_checkpoints_hold_only_the_filled_rows_of_a_replay_buffer(tmp_path):
     assert len(restored) == 210 and torch.equal(restored[:]["next", "observation"], full[:]["next", "observation"])
 
 
-def test_a_budget_that_is_not_whole_batches_is_refused_before_anything_runs(tmp_path):
-    config = {"env": "Pendulum", "seed": 0, "total_steps": 400, "frames_per_batch": 1000, "run_dir": str(tmp_path / "r")}
-    with pytest.raises(ValueError, match="total_steps=400 is not a multiple of frames_per_batch=1000.* take 1000 steps"):
-        Run.from_config(config, algorithm="gt_rs")
-    assert not (tmp_path / "r").exists()
-    Run.from_config({**config, "total_steps": 2000}, algorithm="gt_rs")
+def test_the_random_phase_and_the_budget_are_exact_whatever_the_batch(tmp_path):
+    """A collector decides random-or-policy per batch and runs whole batches: the run joins smaller collector
+    batches so that 300 random steps, batches of 200 and a 700-step budget are all exact."""
+    from tensordict.nn import TensorDictModule
+    from torchrl.collectors import Collector
+
+    from torchrl_mbrl.suite import make_env
+
+    config = {"env": "Pendulum", "seed": 0, "total_steps": 700, "frames_per_batch": 200, "init_random_steps": 300,
+              "run_dir": str(tmp_path / "r"), "logger": "none", "progress": False}
+    run = Run.from_config(config, algorithm="test")
+    assert run.collector_frames == 100
+    policy = run.time_actions(TensorDictModule(torch.nn.Linear(3, 1), in_keys=["observation"], out_keys=["action"]))
+    collector = Collector(make_env("Pendulum", seed=0), policy, frames_per_batch=run.collector_frames, total_frames=-1,
+                          init_random_frames=300)
+    run.restore({}, collector)
+    sizes, random_actions = [], []
+    for batch in run.collect(collector):
+        sizes.append(batch.numel())
+        run.record(batch)
+        random_actions.append(policy.calls)
+    assert sizes == [300, 200, 200] and run.env_steps == 700
+    assert random_actions == [0, 200, 400], "the policy acts from step 300 on, exactly"
+    assert not torch.equal(batch["observation"][:100], batch["observation"][100:]), "joined batches are copies"
+    # a collector with larger batches than the run's would overshoot: named, not silently run
+    run = Run.from_config({**config, "run_dir": str(tmp_path / "s")}, algorithm="test")
+    with pytest.raises(ValueError, match="overshoot.*frames_per_batch=run.collector_frames \\(100\\)"):
+        next(iter(run.collect(Collector(make_env("Pendulum", seed=0), policy, frames_per_batch=400, total_frames=-1))))
 
 
 def test_wandb_ids_are_unique_per_run_folder_and_stable_across_resumes(tmp_path, monkeypatch):

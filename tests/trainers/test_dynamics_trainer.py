@@ -170,3 +170,30 @@ def test_a_replay_buffer_and_its_tensordict_give_the_same_fit():
         fits.append((result.train_loss, result.best_val_mse, model.state_dict()))
     assert fits[0][:2] == fits[1][:2]
     torch.testing.assert_close(fits[0][2], fits[1][2], rtol=0, atol=0)
+
+
+def test_mbbl_rs_fit_holds_out_from_the_newest_batch_and_trains_every_epoch(monkeypatch):
+    """MBBL's RS: the hold-out is a third of the newest batch (not yet in the buffer), the rest of that batch
+    trains with the whole buffer, and all epochs run (the hold-out is only reported)."""
+    old, new = pendulum_transitions(300, seed=1), pendulum_transitions(90, seed=2)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(1000))
+    buffer.extend(old)
+    model = EnsembleWorldModel(3, 1, num_members=1, hidden_sizes=(16,), probabilistic=False)
+    trainer = DynamicsTrainer(model, epochs=7, batch_size=64, holdout_ratio=0.33, patience=1, early_stopping=False,
+                              bootstrap=False, seed=0)
+    seen = {}
+    val_mse = trainer._val_mse
+
+    def record_validation(val):
+        seen["val"] = val
+        return val_mse(val)
+
+    monkeypatch.setattr(trainer, "_val_mse", record_validation)
+    result = trainer.fit(buffer, newest=new)
+    assert result.epochs == 7, "no early stopping"
+    held = seen["val"]["observation"]
+    assert held.shape[0] == int(90 * 0.33)
+    assert all(bool((row == new["observation"]).all(-1).any()) for row in held), "the hold-out is from the newest batch"
+    assert len(buffer) == 300, "the newest batch is the recipe's to store"
+    empty = TensorDictReplayBuffer(storage=LazyTensorStorage(1000))
+    assert DynamicsTrainer(model, epochs=1, holdout_ratio=0.33, early_stopping=False, seed=0).fit(empty, newest=new).epochs == 1

@@ -6,8 +6,12 @@ Values are YAML, as on a Hydra command line: ``algos=[pets_cem,sac]``, ``seeds=4
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import importlib.util
 import os
 import re
+import sys
+import types
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,13 +27,19 @@ __all__ = [
 
 LAUNCHERS = ("local", "ray", "slurm")
 NOISE_MODES = ("one_at_a_time", "product")
-# The paper's early-termination schemes (appendix): (ET env?, termination handling in planning, extra env steps)
-SCHEMES = {
-    "A": (False, "ignore", 0),  # no termination anywhere
-    "B": (True, "penalty", 0),  # terminating env, penalty for terminating in planning
-    "C": (True, "mask", 0),  # terminating env, rewards after a planned termination are zero
-    "D": (True, "ignore", 0),  # terminating env, planning unaware of it
-    "E": (True, "mask", 100),  # C, plus 100 env steps past the boundary to learn the dynamics there
+# The paper's early-termination schemes (appendix): (ET env?, the planning settings each run gets)
+SCHEMES: dict[str, tuple[bool, dict[str, Any]]] = {
+    # no termination anywhere
+    "A": (False, {"termination": "ignore", "reward_observation": "current", "termination_grace": 0}),
+    # terminating env; the planner scores each predicted next observation, whose alive bonus is the penalty for
+    # terminating (PETS's ET config, POPLIN's gym_fhopper cost: no mask, no extra penalty)
+    "B": (True, {"termination": "ignore", "reward_observation": "next", "termination_grace": 0}),
+    # terminating env; rewards after a planned termination are zero (MBBL's check_done=1)
+    "C": (True, {"termination": "mask", "reward_observation": "current", "termination_grace": 0}),
+    # terminating env; planning unaware of it (MBBL's check_done=0: the alive bonus of the current observation)
+    "D": (True, {"termination": "ignore", "reward_observation": "current", "termination_grace": 0}),
+    # C, plus 100 env steps past the boundary to learn the dynamics there
+    "E": (True, {"termination": "mask", "reward_observation": "current", "termination_grace": 100}),
 }
 
 
@@ -131,8 +141,8 @@ class SweepConfig:
         for env in self.envs:
             if env not in valid_envs:
                 raise ValueError(f"unknown env {env!r}; valid: {', '.join(ENV_NAMES)}")
-        seeds = self.seed_list if isinstance(self.seeds, (int, list)) else None
-        if not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds) or len(set(seeds)) != len(seeds):
+        seeds = self.seed_list if _is_int(self.seeds) or isinstance(self.seeds, list) else None
+        if not seeds or not all(_is_int(s) and s >= 0 for s in seeds) or len(set(seeds)) != len(seeds):
             raise ValueError(f"seeds must be a count >= 1 or a list of distinct seeds >= 0, got {self.seeds!r}")
         if not isinstance(self.total_steps, (int, dict)) or isinstance(self.total_steps, bool):
             raise ValueError(f"total_steps must be an integer or a mapping {{algo: steps}} (quote it in a shell: "
@@ -141,19 +151,22 @@ class SweepConfig:
         missing = [a for a in self.algos if a not in steps]
         if missing:
             raise ValueError(f"total_steps has no budget for {', '.join(missing)}")
-        bad = {a: s for a, s in steps.items() if not isinstance(s, int) or s < 1}
+        bad = {a: s for a, s in steps.items() if not _is_int(s) or s < 1}
         if bad:
             raise ValueError(f"total_steps must be integers >= 1, got {bad}")
         for label, levels in (("obs_noise", self.obs_noise), ("action_noise", self.action_noise)):
-            if not isinstance(levels, list) or not all(isinstance(x, (int, float)) and 0 <= x < float("inf") for x in levels):
+            if not isinstance(levels, list) or not all(_is_number(x) and 0 <= x < float("inf") for x in levels):
                 raise ValueError(f"{label} must be a list of noise levels >= 0, got {levels!r}")
+        for key in ("retry_failed", "dry_run"):
+            if not isinstance(getattr(self, key), bool):
+                raise ValueError(f"{key} must be true or false, got {getattr(self, key)!r}")
         self._check_choice("noise_mode", self.noise_mode, NOISE_MODES)
         self._check_choice("launcher", self.launcher, LAUNCHERS)
         self._check_choice("logger", self.logger, ("csv", "wandb", "none"))
         for scheme in self.schemes:
             self._check_choice("scheme", scheme, tuple(SCHEMES))
         for key, value in (("jobs", self.jobs), ("threads", self.threads), ("window", self.window)):
-            if not isinstance(value, int) or value < (0 if key == "jobs" else 1):
+            if not _is_int(value) or value < (0 if key == "jobs" else 1):
                 raise ValueError(f"{key} must be an integer >= {0 if key == 'jobs' else 1}, got {value!r}")
         self._check_recipe_keys()
         return self
@@ -171,7 +184,7 @@ class SweepConfig:
             if not any(key in d for d in defaults.values()):
                 raise ValueError(f"grid key {key!r} is a setting of none of {', '.join(self.algos)}")
         if self.schemes:
-            lacking = [a for a, d in defaults.items() if "termination" not in d]
+            lacking = [a for a, d in defaults.items() if not {"termination", "reward_observation"} <= set(d)]
             if lacking:
                 raise ValueError(f"schemes need recipes with a termination option; {', '.join(lacking)} have none")
             for env in self.envs:
@@ -197,6 +210,14 @@ class SweepConfig:
                                          f"valid: {', '.join(k for k in defaults[target] if k != 'hydra')}")
 
 
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)  # true is an int to Python, not a seed count
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 @dataclass(frozen=True)
 class Recipe:
     """One algorithm's entry point and config: ``recipes/<folder>/<folder>.py`` with either ``config.yaml``
@@ -214,6 +235,41 @@ class Recipe:
 
     def defaults(self) -> dict[str, Any]:
         return yaml.safe_load(self.config.read_text())
+
+    def module(self) -> types.ModuleType:
+        """The recipe script imported as a module (once per process): its ``configure`` and ``train``."""
+        name = f"recipe_{self.script.stem}_{hashlib.sha1(str(self.script.resolve()).encode()).hexdigest()[:8]}"
+        if name not in sys.modules:
+            spec = importlib.util.spec_from_file_location(name, self.script)
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[name] = module  # before executing it: its dataclasses look themselves up there
+            try:
+                spec.loader.exec_module(module)
+            except BaseException:
+                del sys.modules[name]
+                raise
+        return sys.modules[name]
+
+    def settings(self, overrides: list[str]) -> Any:
+        """The settings the recipe's command line ``overrides`` would run with: Hydra's composition, then the
+        recipe's ``configure`` (per-env defaults, validation).
+
+        Raises:
+            ValueError: an override Hydra refuses (an unknown key, bad syntax), or the recipe's
+                :class:`~torchrl_mbrl.record.ConfigError` naming every bad key.
+        """
+        from hydra import compose, initialize_config_dir
+        from hydra.errors import HydraException
+
+        try:
+            with initialize_config_dir(config_dir=str(self.config.parent), version_base=None):
+                cfg = compose(config_name=self.config.stem, overrides=list(overrides))
+        except HydraException as exc:
+            raise ValueError(f"{self.name}: {exc}") from None
+        configure = getattr(self.module(), "configure", None)
+        if configure is None:
+            raise ValueError(f"{self.script} has no configure(cfg, command_line) to validate its settings")
+        return configure(cfg, list(overrides))
 
 
 def find_recipes(path: str | os.PathLike | None = None) -> dict[str, Recipe]:

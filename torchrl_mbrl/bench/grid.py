@@ -9,8 +9,9 @@ from pathlib import Path
 from typing import Any
 
 from torchrl_mbrl.bench.config import SCHEMES, SweepConfig
+from torchrl_mbrl.record import ConfigError
 
-__all__ = ["Job", "expand_grid", "variant_name"]
+__all__ = ["Job", "check_job_settings", "expand_grid", "variant_name"]
 
 
 def _format(value: Any) -> str:
@@ -50,8 +51,8 @@ class Job:
     def key(self) -> str:
         return str(Path(self.algo) / self.env / variant_name(self.axes) / f"seed{self.seed}")
 
-    def command(self) -> list[str]:
-        """The recipe's command line (Hydra overrides); always ``resume=true``, so a rerun continues."""
+    def overrides(self) -> list[str]:
+        """The recipe's Hydra overrides; always ``resume=true``, so a rerun continues."""
         args = {
             "env": self.env, "seed": self.seed, "total_steps": self.total_steps, "run_dir": self.run_dir,
             "resume": "true", "progress": "false", "logger": self.logger,
@@ -59,8 +60,12 @@ class Job:
                if self.logger == "wandb" else {}),
             **self.settings,
         }
+        return [f"{k}={_hydra_value(v)}" for k, v in args.items()]
+
+    def command(self) -> list[str]:
+        """The recipe's command line: this Python, the script, its ``--config-name`` and :meth:`overrides`."""
         config = [f"--config-name={self.config_name}"] if self.config_name else []
-        return [sys.executable, self.recipe, *config, *(f"{k}={_hydra_value(v)}" for k, v in args.items())]
+        return [sys.executable, self.recipe, *config, *self.overrides()]
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -101,11 +106,11 @@ def expand_grid(config: SweepConfig) -> list[Job]:
                 settings: dict[str, Any] = {**fixed, **noise}
                 run_env = env
                 if scheme is not None:
-                    terminating, handling, grace = SCHEMES[scheme]
+                    terminating, planning = SCHEMES[scheme]
                     base = env.removesuffix("-ET")
                     run_env = f"{base}-ET" if terminating else base
                     axes["scheme"] = scheme
-                    settings.update(termination=handling, termination_grace=grace)
+                    settings.update(planning)
                 axes.update(point)
                 settings.update(point)
                 for seed in config.seed_list:
@@ -118,3 +123,28 @@ def expand_grid(config: SweepConfig) -> list[Job]:
                     job.run_dir = str((config.sweep_dir / job.key).resolve())
                     jobs.setdefault(job.key, job)  # e.g. schemes A of Hopper and Hopper-ET are one run
     return list(jobs.values())
+
+
+def check_job_settings(config: SweepConfig, jobs: list[Job]) -> None:
+    """Validate every job's settings with its recipe's own schema (its ``configure``), before anything runs.
+
+    Seeds and run folders aside, jobs that share a recipe, env and settings are checked once.
+
+    Raises:
+        ValueError: one line per bad setting, with the runs it concerns.
+    """
+    problems: dict[tuple[str, str], list[str]] = {}
+    seen: set[tuple] = set()
+    for job in jobs:
+        signature = (job.algo, job.env, tuple(sorted((k, repr(v)) for k, v in job.settings.items())), job.total_steps)
+        if signature in seen:
+            continue
+        seen.add(signature)
+        try:
+            config.recipe(job.algo).settings(job.overrides())
+        except ConfigError as exc:
+            for problem in exc.problems:
+                problems.setdefault((job.algo, problem), []).append(f"{job.env}/{variant_name(job.axes)}")
+    if problems:
+        lines = [f"{algo}: {problem} (runs {', '.join(runs)})" for (algo, problem), runs in problems.items()]
+        raise ValueError(f"{len(lines)} invalid recipe setting(s) in this sweep; nothing was run:\n  " + "\n  ".join(lines))

@@ -12,6 +12,7 @@ import fcntl
 import json
 import logging
 import os
+import re
 import socket
 import subprocess
 import time
@@ -22,7 +23,7 @@ from torchrl_mbrl.bench.grid import Job
 from torchrl_mbrl.record import RunResults
 from torchrl_mbrl.record.results import DamagedFileError, read_json
 
-__all__ = ["JOB_FILE", "job_status", "read_job_record", "run_job"]
+__all__ = ["JOB_FILE", "job_status", "mark_finished", "read_job_record", "run_job"]
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +69,17 @@ def job_status(job: dict[str, Any]) -> str:
     return record["status"] if record else "pending"
 
 
+def mark_finished(job: dict[str, Any]) -> dict[str, Any]:
+    """The ``job.json`` record of a run whose results say finished, rewritten if it says otherwise (a killed
+    sweep's leftover process finished the run after the sweep had written ``running``)."""
+    run_dir = Path(job["run_dir"])
+    record = read_job_record(run_dir) or {"attempts": 0}
+    if record.get("status") != "finished":
+        record.update(job=job, status="finished", error=None)
+        _write_json(run_dir / JOB_FILE, record)
+    return record
+
+
 def damaged_file(run_dir: str | os.PathLike) -> str | None:
     """What is damaged in a run folder (the message naming the file), or None."""
     for name in ("results.json", JOB_FILE):
@@ -86,6 +98,26 @@ def _error_tail(log: Path, lines: int = 20) -> str:
     return "\n".join(log.read_text(errors="replace").splitlines()[-lines:])
 
 
+# the line a failing recipe ends with: Python's "ValueError: ...", or a recipe's own "error: ..." (bad settings)
+_ERROR_LINE = re.compile(r"^(?:[A-Za-z_][\w.]*(?:Error|Exception|Interrupt|Exit)\b|error:)")
+
+
+def recipe_error(tail: str) -> str | None:
+    """The recipe's own error in the end of its output: from the last exception line (or ``error:`` line) to
+    the end, without Hydra's advice on ``HYDRA_FULL_ERROR``; None if there is none."""
+    lines = [line for line in tail.splitlines() if "HYDRA_FULL_ERROR" not in line]
+    starts = [i for i, line in enumerate(lines) if _ERROR_LINE.match(line)]
+    return "\n".join(lines[starts[-1]:]).strip() if starts else None
+
+
+def error_line(error: str | None) -> str:
+    """One line for a summary: the first line of the recipe's error (a traceback's exception line), else the last."""
+    if not error:
+        return "?"
+    found = recipe_error(error)
+    return found.splitlines()[0] if found else error.strip().splitlines()[-1]
+
+
 def run_job(job: dict[str, Any]) -> dict[str, Any]:
     """Run one job (a :meth:`Job.to_dict`) to its end; returns its ``job.json`` record."""
     run_dir = Path(job["run_dir"])
@@ -98,11 +130,12 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
             fcntl.flock(lock, fcntl.LOCK_EX)
         record = read_job_record(run_dir) or {"attempts": 0}
         if _finished_results(run_dir, job["total_steps"]) is not None:
-            record.update(job=job, status="finished")
-            return record
+            return mark_finished(job)
         command = Job(**job).command()  # built where the job runs: that machine's Python
         threads = str(job.get("threads", 1))
-        environ = {**os.environ, "OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads, "PYTHONUNBUFFERED": "1"}
+        # HYDRA_FULL_ERROR: the whole traceback in job.log, ending with the recipe's own error
+        environ = {**os.environ, "OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads, "PYTHONUNBUFFERED": "1",
+                   "HYDRA_FULL_ERROR": "1"}
         record.update(job=job, status="running", attempts=record["attempts"] + 1, host=socket.gethostname(),
                       started=time.time(), command=command, returncode=None, error=None)
         _write_json(run_dir / JOB_FILE, record)
@@ -127,6 +160,6 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
             # killed by a signal or Ctrl-C: not the run's fault, so a rerun always resumes it
             interrupted = done.returncode < 0 or done.returncode == 130 or "KeyboardInterrupt" in (recorded or tail)
             record.update(status="interrupted" if interrupted else "failed", log_tail=tail,
-                          error=record["error"] or recorded or tail or f"exit status {done.returncode}")
+                          error=record["error"] or recorded or recipe_error(tail) or tail or f"exit status {done.returncode}")
         _write_json(run_dir / JOB_FILE, record)
         return record

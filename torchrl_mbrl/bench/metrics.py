@@ -29,10 +29,11 @@ def learning_curve(result: RunResults, *, iteration_steps: int | None = None, sm
         iteration_steps = int(result.config.get("frames_per_batch") or 1000)
     if iteration_steps < 1 or smoothing < 1:
         raise ValueError(f"need iteration_steps >= 1 and smoothing >= 1, got {iteration_steps}, {smoothing}")
-    if not result.episode_returns:
+    episode_steps, episode_returns = result.metric_episodes()  # the stream the paper's metric uses
+    if not episode_returns:
         return np.zeros(0, dtype=np.int64), np.zeros(0)
-    ends = np.asarray(result.episode_steps)
-    returns = np.asarray(result.episode_returns, dtype=float)
+    ends = np.asarray(episode_steps)
+    returns = np.asarray(episode_returns, dtype=float)
     last = max(result.env_steps, int(ends[-1]))
     steps = np.arange(iteration_steps, last + iteration_steps, iteration_steps)
     steps[-1] = min(steps[-1], last)

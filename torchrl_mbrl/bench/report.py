@@ -30,7 +30,7 @@ import numpy as np
 
 from torchrl_mbrl.bench.config import SCHEMES, find_recipes
 from torchrl_mbrl.bench.grid import variant_name
-from torchrl_mbrl.bench.jobs import JOB_FILE
+from torchrl_mbrl.bench.jobs import JOB_FILE, error_line
 from torchrl_mbrl.bench.metrics import action_seconds, final_performance, learning_curve, mean_std, real_time
 from torchrl_mbrl.suite import ENV_NAMES, env_spec
 from torchrl_mbrl.record import RunResults
@@ -403,7 +403,7 @@ def _status_section(records: list[RunRecord]) -> str:
     failed = [r for r in records if r.status == "failed"]
     if failed:
         lines.append("\nFailed runs:\n")
-        lines += [f"- `{r.run_dir.name}` {r.algo} {r.env} {r.variant}: {(r.error or '?').splitlines()[-1]}" for r in failed]
+        lines += [f"- `{r.run_dir.name}` {r.algo} {r.env} {r.variant}: {error_line(r.error)}" for r in failed]
     damaged = [r for r in records if r.status == "damaged"]
     if damaged:
         lines.append("\nDamaged runs (left out of the tables):\n")

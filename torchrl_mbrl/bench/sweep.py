@@ -17,8 +17,8 @@ import yaml
 from tqdm.auto import tqdm
 
 from torchrl_mbrl.bench.config import SweepConfig
-from torchrl_mbrl.bench.grid import Job, expand_grid
-from torchrl_mbrl.bench.jobs import damaged_file, job_status
+from torchrl_mbrl.bench.grid import Job, check_job_settings, expand_grid
+from torchrl_mbrl.bench.jobs import damaged_file, error_line, job_status, mark_finished
 from torchrl_mbrl.bench.launchers import launch
 
 __all__ = ["SweepSummary", "run_sweep"]
@@ -42,7 +42,7 @@ class SweepSummary:
                  + (f", {len(self.interrupted)} interrupted" if self.interrupted else "")
                  + (f", {len(self.not_run)} failed earlier (not retried)" if self.not_run else "")
                  + (f", {len(self.damaged)} damaged (not run)" if self.damaged else "")]
-        lines += [f"FAILED {key}: {error.splitlines()[-1] if error else '?'}" for key, error in self.failed.items()]
+        lines += [f"FAILED {key}: {error_line(error)}" for key, error in self.failed.items()]
         lines += [f"DAMAGED {key}: {message}" for key, message in self.damaged.items()]
         return "\n".join(lines)
 
@@ -51,6 +51,7 @@ def run_sweep(config: SweepConfig) -> SweepSummary:
     """Run every unfinished job of ``config`` (validated) and return what happened; a failing job is recorded
     in its ``job.json`` and the sweep goes on."""
     jobs = expand_grid(config)
+    check_job_settings(config, jobs)  # every run's settings, by its recipe's schema, before any runs
     sweep_dir = config.sweep_dir
     summary = SweepSummary()
     todo: list[Job] = []
@@ -58,6 +59,8 @@ def run_sweep(config: SweepConfig) -> SweepSummary:
     for job, status in zip(jobs, statuses):
         if status == "finished":
             summary.skipped.append(job.key)
+            if not config.dry_run:
+                mark_finished(job.to_dict())
         elif status == "failed" and not config.retry_failed:
             summary.not_run.append(job.key)
         elif status == "damaged":  # the other runs go on; this one waits for the user

@@ -7,11 +7,11 @@ from __future__ import annotations
 
 from torchrl_mbrl.envs.definition import EnvDefinition, Simulator
 from torchrl_mbrl.envs.definition_env import DefinitionEnv
-from torchrl_mbrl.envs.episode import Episode
+from torchrl_mbrl.envs.episode import GRACE_RULES, Episode
 from torchrl_mbrl.envs.functional import RewardFunction, TerminationFunction
 from torchrl_mbrl.envs.ground_truth import GroundTruthDynamics
 from torchrl_mbrl.envs.gymnasium_env import DefinitionGymnasiumEnv
-from torchrl_mbrl.envs.imagined import TERMINATION_HANDLING, ImaginedEnv, TerminationHandling
+from torchrl_mbrl.envs.imagined import REWARD_OBSERVATIONS, TERMINATION_HANDLING, ImaginedEnv, TerminationHandling
 from torchrl_mbrl.envs.transforms import (
     NOISE_DISTRIBUTIONS,
     ActionNoise,
@@ -22,7 +22,9 @@ from torchrl_mbrl.envs.transforms import (
 )
 
 __all__ = [
+    "GRACE_RULES",
     "NOISE_DISTRIBUTIONS",
+    "REWARD_OBSERVATIONS",
     "TERMINATION_HANDLING",
     "ActionNoise",
     "DefinitionEnv",

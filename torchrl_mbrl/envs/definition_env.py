@@ -27,7 +27,7 @@ class DefinitionEnv(EnvBase):
         definition: the environment (the MBBL suite's: ``torchrl_mbrl.suite.env_spec(name)``).
         seed: seeds the initial-state distribution; ``None`` draws fresh entropy.
         device: where the returned tensors live (the simulation runs on the CPU).
-        horizon / termination_grace / num_threads: see :class:`~torchrl_mbrl.envs.Episode`.
+        horizon / termination_grace / grace_rule / num_threads: see :class:`~torchrl_mbrl.envs.Episode`.
 
     Examples:
         >>> from torchrl_mbrl.suite import env_spec
@@ -45,8 +45,10 @@ class DefinitionEnv(EnvBase):
         horizon: int | None = None,
         num_threads: int | None = None,
         termination_grace: int = 0,
+        grace_rule: str = "first",
     ):
-        episode = Episode(definition, horizon=horizon, termination_grace=termination_grace, num_threads=num_threads)
+        episode = Episode(definition, horizon=horizon, termination_grace=termination_grace, grace_rule=grace_rule,
+                          num_threads=num_threads)
         super().__init__(device=device, batch_size=torch.Size([]))
         self.definition = definition
         self.episode = episode

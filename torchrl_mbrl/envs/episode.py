@@ -10,7 +10,9 @@ import numpy as np
 
 from torchrl_mbrl.envs.definition import EnvDefinition, require_definition
 
-__all__ = ["Episode"]
+__all__ = ["GRACE_RULES", "Episode"]
+
+GRACE_RULES = ("first", "consecutive")
 
 
 class Episode:
@@ -19,8 +21,12 @@ class Episode:
     Args:
         definition: the environment.
         horizon: transitions per episode (truncation), default the definition's.
-        termination_grace: steps an early-terminating episode goes on after its termination rule first
-            fires (the paper's scheme E); 0 ends it there.
+        termination_grace: steps an early-terminating episode goes on past its termination (the paper's
+            scheme E, tau); 0 ends it at the first terminal observation.
+        grace_rule: how the grace counts. ``"first"``: the episode ends ``termination_grace`` steps after the
+            first terminal observation, whatever follows (MBBL's ``delayed_walker.py`` counter, which never
+            resets). ``"consecutive"``: it ends once the observation has been terminal for
+            ``termination_grace + 1`` steps in a row, so an agent that recovers goes on.
         num_threads: simulator option (threads of the MuJoCo ground-truth model built on it).
 
     Examples:
@@ -37,6 +43,7 @@ class Episode:
         *,
         horizon: int | None = None,
         termination_grace: int = 0,
+        grace_rule: str = "first",
         num_threads: int | None = None,
     ):
         require_definition(definition, "Episode")
@@ -48,19 +55,24 @@ class Episode:
             raise ValueError(
                 f"termination_grace needs an early-terminating env (an -ET variant); {definition.name} never terminates"
             )
+        if grace_rule not in GRACE_RULES:
+            raise ValueError(f"unknown grace_rule {grace_rule!r}; valid: {', '.join(GRACE_RULES)}")
         self.definition = definition
         self.horizon = int(horizon or definition.horizon)
         self.termination_grace = int(termination_grace)
+        self.grace_rule = grace_rule
         self.simulator = definition.make_simulator(num_threads=num_threads)
         self.observation: np.ndarray | None = None  # the last float32 observation
         self.t = 0
         self._terminated_at: int | None = None  # the step at which the termination rule first fired
+        self._terminal_run = 0  # terminal observations in a row, up to now
 
     def reset(self, rng: np.random.Generator) -> np.ndarray:
         """Start an episode from the definition's initial-state distribution; the float32 observation."""
         self.observation = self.simulator.reset(rng).astype(np.float32)
         self.t = 0
         self._terminated_at = None
+        self._terminal_run = 0
         return self.observation
 
     def step(self, action: np.ndarray, observation: np.ndarray | None = None) -> tuple[np.ndarray, float, bool, bool]:
@@ -80,9 +92,14 @@ class Episode:
         self.observation = self.simulator.step(act).astype(np.float32)
         self.t += 1
         # judged on the float32 observation the agent (and the termination module) sees
-        if self._terminated_at is None and d.termination is not None and bool(d.termination(self.observation, np)):
+        terminal = d.termination is not None and bool(d.termination(self.observation, np))
+        if terminal and self._terminated_at is None:
             self._terminated_at = self.t
-        terminated = self._terminated_at is not None and self.t - self._terminated_at >= self.termination_grace
+        self._terminal_run = self._terminal_run + 1 if terminal else 0
+        if self.grace_rule == "consecutive":
+            terminated = self._terminal_run > self.termination_grace
+        else:
+            terminated = self._terminated_at is not None and self.t - self._terminated_at >= self.termination_grace
         return self.observation, reward, terminated, self.t >= self.horizon
 
     def close(self) -> None:

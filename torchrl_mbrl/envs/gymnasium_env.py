@@ -16,14 +16,15 @@ class DefinitionGymnasiumEnv(gymnasium.Env):
 
     Args:
         definition: the environment.
-        horizon / termination_grace: see :class:`~torchrl_mbrl.envs.Episode`.
+        horizon / termination_grace / grace_rule: see :class:`~torchrl_mbrl.envs.Episode`.
     """
 
     metadata = {"render_modes": []}
 
-    def __init__(self, definition: EnvDefinition, horizon: int | None = None, termination_grace: int = 0):
+    def __init__(self, definition: EnvDefinition, horizon: int | None = None, termination_grace: int = 0,
+                 grace_rule: str = "first"):
         self.definition = d = definition
-        self.episode = Episode(d, horizon=horizon, termination_grace=termination_grace)
+        self.episode = Episode(d, horizon=horizon, termination_grace=termination_grace, grace_rule=grace_rule)
         self.horizon = self.episode.horizon
         self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (d.observation_dim,), np.float32)
         self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (d.action_dim,), np.float32)

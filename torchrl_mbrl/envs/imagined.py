@@ -26,10 +26,11 @@ from torchrl.data import Bounded, Categorical, Composite, TensorSpec, Unbounded
 from torchrl.envs import EnvBase
 from torchrl.envs.model_based import ModelBasedEnvBase
 
-__all__ = ["TERMINATION_HANDLING", "ImaginedEnv", "TerminationHandling"]
+__all__ = ["REWARD_OBSERVATIONS", "TERMINATION_HANDLING", "ImaginedEnv", "TerminationHandling"]
 
 TerminationHandling = Literal["ignore", "mask", "penalty"]
 TERMINATION_HANDLING: tuple[str, ...] = get_args(TerminationHandling)
+REWARD_OBSERVATIONS = ("current", "next")
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 TerminationFn = Callable[[torch.Tensor], torch.Tensor]
@@ -70,7 +71,8 @@ class ImaginedEnv(ModelBasedEnvBase):
     * ``"mask"``: a row is done from the first step whose next observation is terminal; the reward of that
       step counts and later rewards are 0 (scheme C; MBBL's CEM);
     * ``"penalty"``: never terminates; every step into a terminal observation gets
-      ``-termination_penalty`` (scheme B; PETS's ET configs subtract the alive bonus, 1).
+      ``-termination_penalty`` (the appendix's penalty table; with the suite's alive bonus still in the
+      reward, a penalty of 1 is its "2x penalty").
 
     The observation and action specs are copied from a real ``env`` (its ``observation_key`` and action
     entries, without its batch dimensions) or given as leaf specs. The env is unbatched, so it takes any
@@ -86,6 +88,10 @@ class ImaginedEnv(ModelBasedEnvBase):
         reward / termination: as above.
         termination_handling: one of :data:`TERMINATION_HANDLING`.
         termination_penalty: the penalty of ``"penalty"``.
+        reward_observation: which observation a reward function scores: ``"current"``, r(o_t, a_t) as the
+            suite's envs and MBBL's planners do, or ``"next"``, r(o_{t+1}, a_t) on the predicted next
+            observation, as PETS's MPC cost does (its alive bonus then says whether the prediction is alive:
+            the paper's scheme B). A learned reward head is unaffected.
         env: a real env to copy the specs from.
         observation_spec / action_spec: leaf specs of one observation and one action (instead of ``env``).
         start_observations: ``(M, obs_dim)`` pool that argument-less resets draw from.
@@ -115,6 +121,7 @@ class ImaginedEnv(ModelBasedEnvBase):
         termination: TerminationFn | TensorDictModuleBase | None = None,
         termination_handling: TerminationHandling = "ignore",
         termination_penalty: float = 1.0,
+        reward_observation: str = "current",
         env: EnvBase | None = None,
         observation_spec: TensorSpec | None = None,
         action_spec: TensorSpec | None = None,
@@ -129,6 +136,10 @@ class ImaginedEnv(ModelBasedEnvBase):
         if termination_handling not in TERMINATION_HANDLING:
             raise ValueError(
                 f"unknown termination_handling {termination_handling!r}; valid: {', '.join(TERMINATION_HANDLING)}"
+            )
+        if reward_observation not in REWARD_OBSERVATIONS:
+            raise ValueError(
+                f"unknown reward_observation {reward_observation!r}; valid: {', '.join(REWARD_OBSERVATIONS)}"
             )
         if termination is None and termination_handling != "ignore":
             raise ValueError(f"termination_handling={termination_handling!r} needs a termination function")
@@ -156,6 +167,7 @@ class ImaginedEnv(ModelBasedEnvBase):
         self.termination_fn = None if termination is None else self._as_transition_fn(termination, "termination")
         self.termination_handling = termination_handling
         self.termination_penalty = float(termination_penalty)
+        self.reward_observation = reward_observation
         self.autocast = bool(autocast)
 
         if start_observations is not None and start_observations.shape[-1:] != (self.observation_dim,):
@@ -369,7 +381,8 @@ class ImaginedEnv(ModelBasedEnvBase):
     def _transition(self, obs, action, members, prev_terminated, generator):
         next_obs, reward = self._predict(obs, action, members, generator)
         if reward is None:
-            reward = self.reward_fn(obs, action, next_obs)
+            scored = next_obs if self.reward_observation == "next" else obs
+            reward = self.reward_fn(scored, action, next_obs)
         reward = reward.to(next_obs.dtype)
         if reward.shape == next_obs.shape[:-1]:
             reward = reward.unsqueeze(-1)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from torchrl_mbrl.modules.actors import deterministic_actor, gaussian_actor, q_network, value_network
 from torchrl_mbrl.modules.ensemble import ACTIVATIONS, EnsembleLinear, EnsembleMLP
-from torchrl_mbrl.modules.normalizer import Normalizer
+from torchrl_mbrl.modules.normalizer import Normalizer, RunningMoments
 from torchrl_mbrl.modules.world_model import PROPAGATIONS, EnsembleWorldModel, Propagation
 
 __all__ = [
@@ -14,6 +14,7 @@ __all__ = [
     "EnsembleWorldModel",
     "Normalizer",
     "Propagation",
+    "RunningMoments",
     "deterministic_actor",
     "gaussian_actor",
     "q_network",

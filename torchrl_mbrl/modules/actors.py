@@ -24,12 +24,15 @@ def gaussian_actor(
     squashed: bool = False,
     state_dependent_std: bool = False,
     init_log_std: float = 0.0,
+    whitener: nn.Module | None = None,
     observation_key: NestedKey = "observation",
     action_key: NestedKey = "action",
 ) -> ProbabilisticActor:
     """A Gaussian policy: ``IndependentNormal`` (PPO/TRPO as MBBL ran them: unbounded, state-independent
     log-std starting at ``init_log_std``) or, with ``squashed=True``, ``TanhNormal`` within [-1, 1]
     (SAC, with a state-dependent std). Writes ``action``, ``loc``, ``scale`` and ``action_log_prob``.
+    ``whitener`` (e.g. a :class:`~torchrl_mbrl.modules.RunningMoments` shared with the value network) is
+    applied to the observation first.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -48,6 +51,8 @@ def gaussian_actor(
             MLP(in_features=observation_dim, out_features=action_dim, num_cells=list(hidden_sizes), activation_class=act),
             AddStateIndependentNormalScale(action_dim, scale_mapping="exp", init_value=init_log_std),
         )
+    if whitener is not None:
+        head = nn.Sequential(whitener, head)
     module = TensorDictModule(head, in_keys=[observation_key], out_keys=["loc", "scale"])
     if squashed:
         return ProbabilisticActor(
@@ -104,8 +109,11 @@ def value_network(
     *,
     hidden_sizes: Sequence[int] = (64, 64),
     activation: str = "tanh",
+    whitener: nn.Module | None = None,
     observation_key: NestedKey = "observation",
 ) -> TensorDictModule:
-    """``V(o)``, written to ``state_value`` (PPO, TRPO)."""
+    """``V(o)``, written to ``state_value`` (PPO, TRPO); ``whitener`` is applied to the observation first."""
     net = MLP(in_features=observation_dim, out_features=1, num_cells=list(hidden_sizes), activation_class=activation_class(activation))
+    if whitener is not None:
+        net = nn.Sequential(whitener, net)
     return TensorDictModule(net, in_keys=[observation_key], out_keys=["state_value"])

@@ -23,7 +23,8 @@ class EnsembleWorldModel(TensorDictModuleBase):
 
     Members are vectorised over a leading dimension (:class:`EnsembleMLP`); inputs ``[o_t, a_t]`` are
     whitened with statistics fitted from data and the targets ``delta = o_{t+1} - o_t`` are predicted in
-    whitened units (:meth:`fit_normalizers`). Only the elite members (all, until a trainer selects them)
+    whitened units (:meth:`fit_normalizers`), or raw with ``whiten_targets=False`` (PETS's ``BNN``: only the
+    inputs are whitened, so the log-variance bounds are in raw units). Only the elite members (all, until a trainer selects them)
     take part in predictions.
 
     Propagation of a batch of particles (PETS, Chua et al. 2018, https://arxiv.org/abs/1805.12114):
@@ -54,6 +55,7 @@ class EnsembleWorldModel(TensorDictModuleBase):
         propagation: one of :data:`PROPAGATIONS`.
         sample_aleatoric: sample member Gaussians when predicting (probabilistic members only).
         learn_reward: add a reward head.
+        whiten_targets: predict whitened deltas (and rewards); False: raw ones.
         observation_key / action_key: the entries read.
         next_observation_key / reward_key: the entries written (the reward with ``learn_reward`` only).
         member_key: the entry holding each row's member for ``"fixed_model"`` (read if present).
@@ -82,6 +84,7 @@ class EnsembleWorldModel(TensorDictModuleBase):
         propagation: Propagation = "expectation",
         sample_aleatoric: bool = False,
         learn_reward: bool = False,
+        whiten_targets: bool = True,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         next_observation_key: NestedKey = ("next", "observation"),
@@ -91,6 +94,7 @@ class EnsembleWorldModel(TensorDictModuleBase):
         super().__init__()
         self.observation_dim, self.action_dim = observation_dim, action_dim
         self.learns_reward = bool(learn_reward)
+        self.whiten_targets = bool(whiten_targets)
         self.target_dim = observation_dim + int(self.learns_reward)  # [delta, reward]
         self.net = EnsembleMLP(
             num_members,
@@ -156,7 +160,8 @@ class EnsembleWorldModel(TensorDictModuleBase):
     ) -> None:
         """Fit input and target whitening on a dataset of transitions (``reward`` with ``learn_reward``)."""
         self.input_normalizer.fit(torch.cat([observation, action], -1))
-        self.target_normalizer.fit(self.target(observation, next_observation, reward))
+        if self.whiten_targets:  # otherwise the target normaliser stays the identity
+            self.target_normalizer.fit(self.target(observation, next_observation, reward))
 
     def normalized_input(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         self._check(observation, action)

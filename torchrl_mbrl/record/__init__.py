@@ -1,19 +1,30 @@
-"""Run bookkeeping shared by every recipe: results files, logging, progress, checkpoints, per-env config defaults."""
+"""Run bookkeeping shared by every recipe: results files, logging, progress, checkpoints, per-env config defaults, typed settings."""
 from __future__ import annotations
 
 from torchrl_mbrl.record.config import apply_env_overrides, command_line_keys
 from torchrl_mbrl.record.results import RESULTS_FORMAT, RunResults, final_performance, library_versions
-from torchrl_mbrl.record.run import LOGGERS, Run
+from torchrl_mbrl.record.run import LOGGERS, METRIC_STREAMS, Run
+from torchrl_mbrl.record.schema import (
+    ConfigError, OffPolicySettings, OnPolicySettings, RunSettings, check_config, exit_on_config_error, setting,
+)
 from torchrl_mbrl.record.timing import ActionTimer
 
 __all__ = [
     "ActionTimer",
+    "ConfigError",
     "LOGGERS",
+    "METRIC_STREAMS",
+    "OffPolicySettings",
+    "OnPolicySettings",
     "RESULTS_FORMAT",
     "Run",
     "RunResults",
+    "RunSettings",
     "apply_env_overrides",
+    "check_config",
     "command_line_keys",
+    "exit_on_config_error",
     "final_performance",
     "library_versions",
+    "setting",
 ]

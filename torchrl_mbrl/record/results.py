@@ -58,6 +58,11 @@ class RunResults:
     ``"running"`` until the run completes (``"finished"``) or dies (``"failed"``, with ``error``). ``metrics``
     holds run-level statistics, e.g. ``action_selection_s`` (mean seconds per action of the policy).
 
+    Evaluation episodes (a deterministic policy on a separate env, :meth:`Run.evaluate`) are ``eval_*``:
+    ``eval_steps[i]`` is the training env step at which evaluation episode ``i`` was played. ``metric_stream``
+    says which stream the paper's metric and the learning curves use: ``"train"`` (the training episodes, as
+    MBBL reported its own algorithms) or ``"eval"`` (as rlkit reported SAC and TD3).
+
     Examples:
         >>> r = RunResults("sac", "Pendulum", 0, total_steps=600, env_steps=600,
         ...                episode_steps=[200, 400, 600], episode_returns=[-10.0, 50.0, 150.0])
@@ -74,6 +79,10 @@ class RunResults:
     episode_steps: list[int] = field(default_factory=list)
     episode_returns: list[float] = field(default_factory=list)
     episode_lengths: list[int] = field(default_factory=list)
+    eval_steps: list[int] = field(default_factory=list)
+    eval_returns: list[float] = field(default_factory=list)
+    eval_lengths: list[int] = field(default_factory=list)
+    metric_stream: str = "train"
     wall_clock_s: float = 0.0
     status: str = "running"
     error: str | None = None
@@ -85,6 +94,17 @@ class RunResults:
         self.episode_steps.append(int(step))
         self.episode_returns.append(float(episode_return))
         self.episode_lengths.append(int(length))
+
+    def add_eval_episode(self, step: int, episode_return: float, length: int) -> None:
+        self.eval_steps.append(int(step))
+        self.eval_returns.append(float(episode_return))
+        self.eval_lengths.append(int(length))
+
+    def metric_episodes(self) -> tuple[list[int], list[float]]:
+        """``(steps, returns)`` of the stream the metric uses (:attr:`metric_stream`)."""
+        if self.metric_stream == "eval":
+            return self.eval_steps, self.eval_returns
+        return self.episode_steps, self.episode_returns
 
     def final_performance(self, window: int = 5000) -> float:
         """:func:`final_performance` of this run."""
@@ -117,17 +137,19 @@ class RunResults:
 
 def final_performance(result: RunResults, window: int = 5000) -> float:
     """The paper's metric (``window=5000``): mean return of the episodes that ended in the last ``window``
-    env steps (the last episode if none did); NaN for a run with no finished episode.
+    env steps (the last episode if none did); NaN for a run with no finished episode. The episodes are those
+    of the run's :attr:`~RunResults.metric_stream` (evaluation episodes count at the step they were played).
 
     A run shorter than ``2 * window`` steps (``total_steps``, its budget) uses its last half, so the metric
     never reaches back into the first half of a short run; a result without a budget (``total_steps=0``)
     keeps the full window."""
-    if not result.episode_returns:
+    episode_steps, episode_returns = result.metric_episodes()
+    if not episode_returns:
         return float("nan")
     if result.total_steps > 0:
         window = min(window, max(result.total_steps // 2, 1))
-    steps = np.asarray(result.episode_steps)
+    steps = np.asarray(episode_steps)
     last = max(result.env_steps, int(steps[-1]))
     mask = steps > last - window
-    returns = np.asarray(result.episode_returns)
+    returns = np.asarray(episode_returns)
     return float(returns[mask].mean()) if mask.any() else float(returns[-1])

@@ -4,6 +4,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import logging
+import math
 import os
 import re
 import random
@@ -16,6 +17,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.data import ReplayBuffer
 from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import CSVLogger, WandbLogger
 from tqdm.auto import tqdm
 
@@ -24,11 +26,12 @@ from torchrl_mbrl.envs.transforms import env_state_dict, load_env_state_dict
 from torchrl_mbrl.record.results import RunResults, library_versions
 from torchrl_mbrl.record.timing import ActionTimer
 
-__all__ = ["LOGGERS", "Run"]
+__all__ = ["LOGGERS", "METRIC_STREAMS", "Run"]
 
 log = logging.getLogger(__name__)
 
 LOGGERS = ("csv", "wandb", "none")
+METRIC_STREAMS = ("train", "eval")
 
 
 def _rng_state() -> dict:
@@ -148,6 +151,11 @@ class Run:
         resume: continue from ``run_dir/checkpoint.pt`` if it exists.
         checkpoint_every: env steps between checkpoints (0: only at the end).
         progress: show a progress bar.
+        frames_per_batch: env steps per batch of the recipe's loop (:meth:`collect`); None: one batch.
+        random_steps: the uniform random steps the run starts with (the collector's ``init_random_frames``):
+            they make a batch of their own, so the first fit sees exactly them and the policy acts from
+            step ``random_steps`` on, whatever ``frames_per_batch`` is.
+        metric_stream: the episodes the paper's metric uses: ``"train"`` or ``"eval"`` (:meth:`evaluate`).
     """
 
     def __init__(
@@ -166,11 +174,19 @@ class Run:
         resume: bool = False,
         checkpoint_every: int = 0,
         progress: bool = True,
+        frames_per_batch: int | None = None,
+        random_steps: int = 0,
+        metric_stream: str = "train",
     ):
         if logger not in LOGGERS:
             raise ValueError(f"unknown logger {logger!r}; valid: {', '.join(LOGGERS)}")
         if total_steps < 1 or checkpoint_every < 0:
             raise ValueError(f"need total_steps >= 1 and checkpoint_every >= 0, got {total_steps}, {checkpoint_every}")
+        if (frames_per_batch is not None and frames_per_batch < 1) or random_steps < 0:
+            raise ValueError(f"need frames_per_batch >= 1 and random_steps >= 0, got {frames_per_batch}, {random_steps}")
+        if metric_stream not in METRIC_STREAMS:
+            raise ValueError(f"unknown metric_stream {metric_stream!r}; valid: {', '.join(METRIC_STREAMS)}")
+        self.frames_per_batch, self.random_steps = frames_per_batch, random_steps
         self.dir = Path(run_dir)
         self.checkpoint_path = self.dir / "checkpoint.pt"
         self.results_path = self.dir / "results.json"
@@ -179,7 +195,8 @@ class Run:
         self.dir.mkdir(parents=True, exist_ok=True)
         self.resume = resume
         self.results = RunResults(
-            algorithm, env, int(seed), config=dict(config or {}), total_steps=int(total_steps), versions=library_versions()
+            algorithm, env, int(seed), config=dict(config or {}), total_steps=int(total_steps), versions=library_versions(),
+            metric_stream=metric_stream,
         )
         self.checkpoint_every = checkpoint_every
         self._next_checkpoint = checkpoint_every or None
@@ -196,25 +213,17 @@ class Run:
 
     @classmethod
     def from_config(cls, config: dict, *, algorithm: str) -> Run:
-        """A run from a recipe's flat config (``env``, ``seed``, ``total_steps`` and :data:`RUN_OPTIONS`).
-
-        A collector runs whole batches, so ``total_steps`` must be a multiple of ``frames_per_batch`` (when the
-        config has one): otherwise the run would take and record more steps than its budget."""
+        """A run from a recipe's flat config (``env``, ``seed``, ``total_steps``, :data:`RUN_OPTIONS`, and
+        ``frames_per_batch`` / ``init_random_steps`` where the recipe has them)."""
         missing = [k for k in ("env", "seed", "total_steps", "run_dir") if k not in config]
         if missing:
             raise KeyError(f"the recipe config lacks {missing}")
-        steps, batch = config["total_steps"], config.get("frames_per_batch")
-        if isinstance(steps, int) and isinstance(batch, int) and batch > 0 and steps % batch:
-            below, above = steps // batch * batch, -(-steps // batch) * batch
-            raise ValueError(
-                f"total_steps={steps} is not a multiple of frames_per_batch={batch}: the collector runs whole "
-                f"batches, so the run would take {above} steps. Use total_steps={below or above} or {above}, or "
-                f"another frames_per_batch"
-            )
         options = {k: config[k] for k in RUN_OPTIONS if k in config}
         return cls(
             options.pop("run_dir"), algorithm=algorithm, env=config["env"], seed=config["seed"], config=config,
-            total_steps=config["total_steps"], **options,
+            total_steps=config["total_steps"], frames_per_batch=config.get("frames_per_batch"),
+            random_steps=config.get("init_random_steps") or 0, metric_stream=config.get("metric_stream", "train"),
+            **options,
         )
 
     # ---- position -----------------------------------------------------------------------------------------
@@ -225,6 +234,22 @@ class Run:
     @property
     def done(self) -> bool:
         return self.env_steps >= self.results.total_steps
+
+    @property
+    def collector_frames(self) -> int:
+        """The ``frames_per_batch`` to build the collector with: the largest step count dividing the random
+        phase, the batch and the budget. :meth:`collect` joins the collector's batches into the run's own, so
+        the random phase and the budget are exact (the last batch is short when the budget asks for it)."""
+        return math.gcd(self.frames_per_batch or self.results.total_steps, self.random_steps, self.results.total_steps)
+
+    def _batch_end(self, step: int) -> int:
+        """Where the run's batch that starts at env step ``step`` ends."""
+        total, random_steps = self.results.total_steps, self.random_steps
+        if step < random_steps:
+            return min(random_steps, total)
+        if self.frames_per_batch is None:
+            return total
+        return min(random_steps + ((step - random_steps) // self.frames_per_batch + 1) * self.frames_per_batch, total)
 
     # ---- logging ------------------------------------------------------------------------------------------
     def _make_logger(self, kind: str, project: str, group: str | None, mode: str):
@@ -301,6 +326,28 @@ class Run:
             log.info("step %d/%d  last return %.1f  %.0f steps/s", self.env_steps, self.results.total_steps, last, fps)
             self._last_log = time.perf_counter()
 
+    @torch.no_grad()
+    def evaluate(self, policy, env: EnvBase, *, steps: int) -> list[float]:
+        """Play ``policy`` deterministically (its mode: ``ExplorationType.DETERMINISTIC``) on ``env`` (not the
+        training env) for up to ``steps`` env steps, episode after episode, as rlkit's evaluation did: an
+        episode cut short by the step budget is dropped. The complete episodes are recorded at the current
+        training step (``eval/episode_return``, the results' ``eval_*``); their returns are returned."""
+        horizon = getattr(env, "horizon", None) or steps
+        returns, remaining = [], steps
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            while remaining > 0:
+                episode = env.rollout(min(remaining, horizon), policy, break_when_any_done=True)
+                remaining -= episode.numel()
+                if not bool(episode.get(("next", "done"))[-1].all()):
+                    break  # cut short by the budget: not an episode
+                episode_return = float(episode.get(("next", "reward")).sum())
+                returns.append(episode_return)
+                self.results.add_eval_episode(self.env_steps, episode_return, episode.numel())
+        if returns:
+            self.log({"eval/episode_return": sum(returns) / len(returns)})
+        self.save_results()
+        return returns
+
     def time_actions(self, policy):
         """Wrap the collector's policy in an :class:`ActionTimer`; the results file then reports its mean
         seconds per action (``metrics["action_selection_s"]``), across resumes."""
@@ -344,7 +391,12 @@ class Run:
 
         ``collector`` (a TorchRL collector over the env in ``state``) is reset after the env's RNG streams
         are restored, since it reset its env on creation, and its ``init_random_frames`` shrink by the steps
-        already taken: the resumed run then continues exactly where the checkpoint left off."""
+        already taken: the resumed run then continues exactly where the checkpoint left off.
+
+        The action timer starts from zero here: a collector calls its policy once on creation (to learn its
+        output keys), and that call is not an action of the run."""
+        if self._action_timer is not None:
+            self._action_timer.reset()
         if not (self.resume and self.checkpoint_path.exists()):
             if self.resume:
                 log.info("resume requested but %s has no checkpoint: starting afresh", self.dir)
@@ -421,15 +473,30 @@ class Run:
     #             run.end_of_batch(state)           # checkpoint when due
     #         return run.close(collector, state)
     def collect(self, collector):
-        """The collector's batches until ``total_steps`` env steps are done; none for a run that is already
-        done (a finished run resumed with the same budget is left as it is)."""
+        """The run's batches until ``total_steps`` env steps are done: the random phase (``random_steps``), then
+        ``frames_per_batch`` steps each, the last one short if the budget says so; none for a run that is
+        already done (a finished run resumed with the same budget is left as it is).
+
+        The collector must be built with ``frames_per_batch=run.collector_frames``: its batches are joined
+        (along time) into the run's."""
         if self.done:
             log.info("%s has already run its %d env steps: nothing to do", self.dir, self.results.total_steps)
             return
-        for batch in collector:
-            yield batch
-            if self.done:
+        step, parts = self.env_steps, []
+        end = self._batch_end(step)
+        for part in collector:
+            parts.append(part)
+            step += part.numel()
+            if step > end:
+                raise ValueError(f"the collector's batches of {part.numel()} steps overshoot the run's batch ending at "
+                                 f"env step {end}: build it with frames_per_batch=run.collector_frames "
+                                 f"({self.collector_frames})")
+            if step < end:
+                continue
+            yield parts[0] if len(parts) == 1 else torch.cat(parts, dim=parts[0].batch_dims - 1)
+            if step >= self.results.total_steps:
                 return
+            parts, end = [], self._batch_end(step)
 
     def end_of_batch(self, state: dict[str, Any]) -> None:
         """Checkpoint ``state`` when due (the last checkpoint is :meth:`close`'s)."""

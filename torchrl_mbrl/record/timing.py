@@ -43,6 +43,11 @@ class ActionTimer(TensorDictModuleBase):
         self.calls += 1
         return out
 
+    def reset(self) -> None:
+        """Forget every call so far."""
+        self.seconds, self.calls = 0.0, 0
+        self._lap = (0.0, 0)
+
     def lap(self) -> float | None:
         """Mean seconds per call since the previous ``lap()`` (None if there was no call), e.g. per batch."""
         seconds, calls = self.seconds - self._lap[0], self.calls - self._lap[1]

@@ -84,6 +84,8 @@ class DynamicsTrainer:
         epochs: the most epochs per fit.
         holdout_ratio / max_holdout: validation split (fraction, cap in rows); 0 disables it.
         patience / improvement_threshold: early stopping.
+        early_stopping: stop on the hold-out and restore each member's best weights (PETS); False trains every
+            epoch and only reports the hold-out MSE (MBBL's RS).
         bootstrap: each member trains on its own resample with replacement (PETS); else on all rows.
         num_elites: members kept for prediction (default: all).
         grad_clip: max gradient norm (None: no clipping).
@@ -121,6 +123,7 @@ class DynamicsTrainer:
         max_holdout: int = 5000,
         patience: int = 5,
         improvement_threshold: float = 0.01,
+        early_stopping: bool = True,
         bootstrap: bool = True,
         num_elites: int | None = None,
         grad_clip: float | None = None,
@@ -150,6 +153,7 @@ class DynamicsTrainer:
         self.batch_size, self.epochs = batch_size, epochs
         self.holdout_ratio, self.max_holdout = holdout_ratio, max_holdout
         self.patience, self.improvement_threshold = patience, improvement_threshold
+        self.early_stopping = early_stopping
         self.bootstrap, self.num_elites = bootstrap, num_elites
         self.grad_clip, self.reset_optimizer = grad_clip, reset_optimizer
         self.logger = logger
@@ -163,11 +167,20 @@ class DynamicsTrainer:
         self.slice_len, self.done_key = slice_len, done_key
         self.total_epochs = 0  # across fits: the logger's x axis
 
-    def fit(self, data: TensorDictBase | ReplayBuffer, *, epochs: int | None = None) -> FitResult:
+    def fit(self, data: TensorDictBase | ReplayBuffer, *, epochs: int | None = None,
+            newest: TensorDictBase | None = None) -> FitResult:
         """Fit on every transition in ``data`` (a TensorDict of transitions or a replay buffer).
 
+        ``newest``: transitions not (yet) in ``data``, the latest batch, as MBBL's RS fitted: the hold-out is
+        drawn from them only, and the rest of them train with all of ``data``.
+
         The rows are indexed where ``data`` lives and copied to the model's device only if that differs."""
-        rows = self._rows(data)
+        if newest is not None and self.slice_len > 1:
+            raise ValueError("newest= holds out single transitions; it does not combine with slice_len > 1")
+        rows = self._rows(data) if newest is None or len(data) else None
+        if newest is not None:
+            fresh = self._rows(newest)
+            rows = fresh if rows is None else torch.cat([rows, fresh.to(rows.device)])
         bad = nonfinite_rows(rows, self._row_keys())
         if bool(bad.any()):
             raise ValueError(
@@ -184,6 +197,13 @@ class DynamicsTrainer:
         # drawn on CPU from self.generator, so a seed gives the same split on every device
         perm = torch.randperm(n, generator=self.generator).to(data_device)
         n_val = min(int(n * self.holdout_ratio), self.max_holdout)
+        if newest is not None:  # the hold-out from the newest rows (the last n_new), the rest of them train
+            n_new = min(len(fresh), n)
+            n_val = min(int(n_new * self.holdout_ratio), self.max_holdout)
+            held = (n - n_new + torch.randperm(n_new, generator=self.generator)[:n_val]).to(data_device)
+            kept = torch.ones(n, dtype=torch.bool, device=data_device)
+            kept[held] = False
+            perm = torch.cat([held, perm[kept[perm]]])
         if self.slice_len > 1:
             windows = perm[n_val:, None] + torch.arange(self.slice_len, device=data_device)
             val, train = rows[perm[:n_val]], rows[windows]  # train: (n_windows, slice_len)
@@ -238,6 +258,9 @@ class DynamicsTrainer:
             mse = self._val_mse(val)
             result.val_mse.append(mse.tolist())
             self._log("model/val_mse", float(mse.mean()))
+            if not self.early_stopping:
+                best = torch.minimum(best, mse)
+                continue
             improved = (best - mse) / best.clamp_min(1e-12) > self.improvement_threshold
             if improved.any():
                 best = torch.where(improved, mse, best)
@@ -248,7 +271,8 @@ class DynamicsTrainer:
                 if stale >= self.patience:
                     break
         if n_val:
-            self._restore(best_state)
+            if self.early_stopping:
+                self._restore(best_state)
             result.best_val_mse = best.tolist()
             keep = self.num_elites or k
             model.set_elites(torch.argsort(best)[:keep].cpu())

@@ -1,0 +1,279 @@
+"""Typed recipe settings: a dataclass per recipe declares each key's type, range and choices, and
+:func:`check_config` validates a composed config against it before anything runs, naming every bad key at once.
+
+A recipe's YAML holds the values (the original code's protocol, with comments); its schema, a subclass of
+:class:`RunSettings`, says what each key may be::
+
+    @dataclass
+    class SACSettings(RunSettings):
+        env: str = setting(choices=ENV_NAMES)
+        gamma: float = setting(ge=0, le=1)
+        batch_size: int = setting(ge=1)
+        hidden_sizes: list[int] = setting(ge=1)   # a range applies to every item of a list
+
+    cfg = check_config(hydra_cfg, SACSettings, name="sac")   # a SACSettings, or ConfigError listing every bad key
+
+Fields carry no defaults: the values come from the YAML and the command line, never from the schema.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import sys
+import types
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, TypeVar, Union, get_args, get_origin, get_type_hints
+
+import torch
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+from torchrl_mbrl.modules.activations import ACTIVATIONS
+from torchrl_mbrl.record.run import LOGGERS, METRIC_STREAMS
+
+__all__ = ["ConfigError", "OffPolicySettings", "OnPolicySettings", "RunSettings", "check_config", "exit_on_config_error", "setting"]
+
+S = TypeVar("S", bound="RunSettings")
+
+
+class ConfigError(ValueError):
+    """Bad recipe settings: ``problems`` holds one message per bad key (``key=value: what is valid``)."""
+
+    def __init__(self, name: str, problems: Sequence[str]):
+        self.name, self.problems = name, list(problems)
+        keys = ", ".join(p.split("=", 1)[0].split(":", 1)[0] for p in self.problems)
+        super().__init__(f"invalid settings for {name} ({keys}):\n" + "\n".join(f"  {p}" for p in self.problems))
+
+
+@dataclass(frozen=True)
+class Rule:
+    """What a key's value may be beyond its type: bounds (numbers, or every number of a list), a set of
+    choices, or a predicate with the words that describe it. ``required=False``: the key may be absent (None)."""
+
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+    choices: tuple | None = None
+    valid: Callable[[Any], bool] | None = None
+    valid_text: str = ""
+    required: bool = True
+
+    def accepts(self, value: Any) -> bool:
+        if isinstance(value, float) and not math.isfinite(value):
+            return False
+        if self.ge is not None and not value >= self.ge or self.gt is not None and not value > self.gt:
+            return False
+        if self.le is not None and not value <= self.le or self.lt is not None and not value < self.lt:
+            return False
+        if self.choices is not None and value not in self.choices:
+            return False
+        return self.valid is None or bool(self.valid(value))
+
+    def describe(self) -> str:
+        """The rule in words (after the type's, unless it names the values itself)."""
+        if self.choices is not None:
+            return "one of " + ", ".join(map(str, self.choices))
+        low = f"[{self.ge}" if self.ge is not None else f"({self.gt}" if self.gt is not None else None
+        high = f"{self.le}]" if self.le is not None else f"{self.lt})" if self.lt is not None else None
+        if low and high:
+            return f"in {low}, {high}"
+        if low:
+            return f"{'>=' if self.ge is not None else '>'} {low[1:]}"
+        if high:
+            return f"{'<=' if self.le is not None else '<'} {high[:-1]}"
+        return self.valid_text
+
+
+def setting(*, ge: float | None = None, gt: float | None = None, le: float | None = None, lt: float | None = None,
+            choices: Sequence | None = None, valid: Callable[[Any], bool] | None = None, valid_text: str = "",
+            required: bool = True) -> Any:
+    """A schema field: its annotation is the type, these its range, choices or predicate (see :class:`Rule`)."""
+    rule = Rule(ge, gt, le, lt, tuple(choices) if choices is not None else None, valid, valid_text, required)
+    return dataclasses.field(metadata={"rule": rule})
+
+
+def _is_device(name: Any) -> bool:
+    try:
+        torch.device(name)
+    except (RuntimeError, TypeError):
+        return False
+    return True
+
+
+@dataclass
+class RunSettings:
+    """The keys every recipe has: the task, the budget and the run's bookkeeping (:class:`~torchrl_mbrl.record.Run`)."""
+
+    env: str = setting()  # recipes narrow it to the envs they run
+    seed: int = setting(ge=0)
+    total_steps: int = setting(ge=1)
+    obs_noise: float = setting(ge=0)
+    action_noise: float = setting(ge=0)
+    device: str = setting(valid=_is_device, valid_text="a torch device such as cpu, cuda or cuda:1")
+    run_dir: str = setting()
+    logger: str = setting(choices=LOGGERS)
+    wandb_project: str = setting()
+    wandb_group: str | None = setting()
+    wandb_mode: str = setting(choices=("offline", "online"))
+    resume: bool = setting()
+    checkpoint_every: int = setting(ge=0)  # env steps; 0: never
+    progress: bool = setting()
+
+    def relations(self) -> Iterator[str]:
+        """Problems between keys, checked once every key is valid on its own; subclasses extend it."""
+        return iter(())
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class OffPolicySettings(RunSettings):
+    """The keys SAC and TD3 share: networks, replay, warm-up and rlkit's deterministic evaluation."""
+
+    hidden_sizes: list[int] = setting(ge=1)
+    activation: str = setting(choices=ACTIVATIONS)
+    gamma: float = setting(ge=0, le=1)
+    tau: float = setting(gt=0, le=1)
+    lr: float = setting(gt=0)
+    batch_size: int = setting(ge=1)
+    buffer_size: int = setting(ge=1)
+    init_random_steps: int = setting(ge=0)
+    warmup_steps: int = setting(ge=0)
+    frames_per_batch: int = setting(ge=1)
+    utd_ratio: float = setting(gt=0)
+    eval_every: int = setting(ge=0)
+    eval_steps: int = setting(ge=1)
+    metric_stream: str = setting(choices=METRIC_STREAMS)
+
+    def relations(self) -> Iterator[str]:
+        yield from super().relations()
+        if self.eval_every % self.frames_per_batch:
+            yield f"eval_every={self.eval_every}: a multiple of frames_per_batch={self.frames_per_batch} (0: never)"
+        if self.metric_stream == "eval" and not self.eval_every:
+            yield "metric_stream=eval: needs evaluation episodes (eval_every > 0)"
+
+
+@dataclass
+class OnPolicySettings(RunSettings):
+    """The keys PPO and TRPO share: networks, MBBL's observation whitening and raw actions, GAE, the value fit."""
+
+    hidden_sizes: list[int] = setting(ge=1)
+    activation: str = setting(choices=ACTIVATIONS)
+    init_log_std: float = setting()
+    observation_norm: bool = setting()
+    clip_actions: bool = setting()
+    gamma: float = setting(ge=0, le=1)
+    gae_lambda: float = setting(ge=0, le=1)
+    bootstrap_truncated: bool = setting()
+    frames_per_batch: int = setting(ge=1)
+    entropy_coeff: float = setting(ge=0)
+    value_lr: float = setting(gt=0)
+    value_epochs: int = setting(ge=1)
+
+
+_TYPE_WORDS = {int: "an integer", float: "a number", str: "a string", bool: "true or false", type(None): "null"}
+
+
+def _describe_type(tp: Any) -> str:
+    if get_origin(tp) in (Union, types.UnionType):
+        return " or ".join(_describe_type(a) for a in get_args(tp))
+    if get_origin(tp) is list:
+        item = get_args(tp)[0] if get_args(tp) else Any
+        return f"a list of {_describe_type(item).removeprefix('an ').removeprefix('a ')}s"
+    return _TYPE_WORDS.get(tp, getattr(tp, "__name__", str(tp)))
+
+
+def _expected(tp: Any, rule: Rule) -> str:
+    """What a key may be, in words: ``"a number in [0, 1]"``, ``"one of csv, wandb, none"``."""
+    if rule.choices is not None or (rule.valid_text and rule.ge is rule.gt is rule.le is rule.lt is None):
+        return rule.describe()  # the rule names the values itself
+    if get_origin(tp) in (Union, types.UnionType):
+        return " or ".join(_expected(arm, rule) if arm is not type(None) else "null" for arm in get_args(tp))
+    return " ".join(filter(None, (_describe_type(tp), rule.describe())))
+
+
+_INVALID = object()
+
+
+def _convert(value: Any, tp: Any, rule: Rule) -> Any:
+    """``value`` as type ``tp`` satisfying ``rule`` (numbers and list items), or ``_INVALID``."""
+    if tp is Any:
+        return value
+    if get_origin(tp) in (Union, types.UnionType):
+        for option in get_args(tp):
+            converted = _convert(value, option, rule)
+            if converted is not _INVALID:
+                return converted
+        return _INVALID
+    if get_origin(tp) is list:
+        if not isinstance(value, (list, tuple)):
+            return _INVALID
+        item = get_args(tp)[0] if get_args(tp) else Any
+        items = [_convert(v, item, rule) for v in value]
+        return _INVALID if any(v is _INVALID for v in items) else items
+    if tp is type(None):
+        return None if value is None else _INVALID
+    if tp is bool:
+        converted = value if isinstance(value, bool) else _INVALID
+    elif tp is int:  # 2e5 (a float on a command line) is the integer 200000; 1.5 and true are not integers
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        converted = value if isinstance(value, int) and not isinstance(value, bool) else _INVALID
+    elif tp is float:
+        converted = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else _INVALID
+    elif tp is str:
+        converted = value if isinstance(value, str) else _INVALID
+    else:
+        converted = value if isinstance(value, tp) else _INVALID
+    if converted is _INVALID or converted is None or isinstance(converted, bool):
+        return converted
+    return converted if rule.accepts(converted) else _INVALID
+
+
+def check_config(config: Mapping | DictConfig, schema: type[S], *, name: str) -> S:
+    """``config`` (a composed recipe config, interpolations resolved) as an instance of ``schema``.
+
+    Raises:
+        ConfigError: one message per bad key: a wrong type, a value out of range or not among the choices, a
+            key the schema does not have, a required key missing; then the schema's :meth:`relations`.
+    """
+    if isinstance(config, schema):
+        return config
+    values = OmegaConf.to_container(config, resolve=True) if isinstance(config, (DictConfig, ListConfig)) else dict(config)
+    values.pop("hydra", None)  # Hydra's own node, when the YAML is read without Hydra
+    hints = get_type_hints(schema)
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    problems, typed = [], {}
+    for key in values:
+        if key not in fields:
+            problems.append(f"{key}: not a setting of {name}; valid: {', '.join(fields)}")
+    for key, field in fields.items():
+        rule: Rule = field.metadata.get("rule", Rule())
+        if key not in values:
+            if rule.required:
+                problems.append(f"{key}: missing")
+            typed[key] = None
+            continue
+        converted = _convert(values[key], hints[key], rule)
+        if converted is _INVALID:
+            problems.append(f"{key}={values[key]!r}: expected {_expected(hints[key], rule)}")
+        typed[key] = converted
+    if not problems:
+        instance = schema(**typed)
+        problems = list(instance.relations())
+        if not problems:
+            return instance
+    raise ConfigError(name, problems)
+
+
+@contextlib.contextmanager
+def exit_on_config_error() -> Iterator[None]:
+    """For a recipe's ``main``: bad settings print their messages (no traceback) and exit with status 2."""
+    try:
+        yield
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
