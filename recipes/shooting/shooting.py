@@ -29,7 +29,9 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase, InitTracker, TransformedEnv
 
-from torchrl_mbrl.envs import GRACE_RULES, REWARD_OBSERVATIONS, TERMINATION_HANDLING, ImaginedEnv, RewardFunction, TerminationFunction, add_noise
+from torchrl_mbrl.envs import (
+    GRACE_RULES, REWARD_OBSERVATIONS, TERMINATION_HANDLING, ImaginedEnv, RewardFunction, TerminationFunction, add_noise,
+)
 from torchrl_mbrl.envs.dm_control import dm_control_env
 from torchrl_mbrl.envs.mujoco_sim import MujocoSimulator
 from torchrl_mbrl.modules import PROPAGATIONS, EnsembleWorldModel
@@ -52,9 +54,8 @@ HOLDOUT_SOURCES = ("all", "newest")  # the whole buffer, or the newest batch onl
 TRAINING_DATA = ("all", "first_episode")  # what of a planned batch is stored: all of it, or its first episode (PETS)
 # the learned model's keys: the ground-truth variants' configs leave them out
 MODEL_KEYS = ("num_members", "hidden_sizes", "activation", "weight_decay", "propagation", "sample_aleatoric",
-              "whiten_targets", "model_lr",
-              "model_batch_size", "model_epochs", "holdout_ratio", "max_holdout", "holdout_from", "early_stopping",
-              "train_on", "buffer_size", "init_random_steps")
+              "whiten_targets", "model_lr", "model_batch_size", "model_epochs", "holdout_ratio", "max_holdout",
+              "holdout_from", "early_stopping", "train_on", "buffer_size", "init_random_steps")
 
 
 def _is_task(name: str) -> bool:
@@ -172,8 +173,7 @@ def train(cfg: ShootingSettings) -> RunResults:
         trainer = DynamicsTrainer(
             model, lr=cfg.model_lr, batch_size=cfg.model_batch_size, epochs=cfg.model_epochs,
             holdout_ratio=cfg.holdout_ratio, max_holdout=cfg.max_holdout, early_stopping=cfg.early_stopping,
-            bootstrap=cfg.num_members > 1,
-            logger=run.logger, seed=model_seed,
+            bootstrap=cfg.num_members > 1, logger=run.logger, seed=model_seed,
         )
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
     else:
@@ -186,8 +186,7 @@ def train(cfg: ShootingSettings) -> RunResults:
         model, env=env, reward=None if learn_reward else RewardFunction(definition),
         termination=None if definition is None else TerminationFunction(definition),
         termination_handling=cfg.termination, termination_penalty=cfg.termination_penalty,
-        reward_observation=cfg.reward_observation, autocast=cfg.autocast,
-        device=device,
+        reward_observation=cfg.reward_observation, autocast=cfg.autocast, device=device,
     )
     planner = MPCPlanner(imagined, make_optimizer(cfg), horizon=cfg.horizon, num_particles=cfg.num_particles,
                          warm_start=cfg.optimizer == "cem", seed=planner_seed)

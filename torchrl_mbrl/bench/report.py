@@ -275,7 +275,7 @@ def termination_table(records: list[RunRecord], window: int):
                 if g and g.n:
                     csv_rows.append([algo, env, s, g.mean, g.std, g.n, *(published or ["", ""])])
             rows.append(row)
-    legend = ("A: env never terminates, planning ignores termination; B: -ET env, planning penalises termination; "
+    legend = ("A: env never terminates, planning ignores termination; B: -ET env, planning scores the predicted next observation, whose alive bonus penalises termination; "
               "C: -ET env, planned rewards after a termination are zero; D: -ET env, planning ignores termination; "
               "E: C plus 100 env steps past the termination.")
     text = (f"Early termination: final performance per scheme ({legend}) In brackets the paper's (PETS-CEM: its "
