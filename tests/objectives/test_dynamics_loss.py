@@ -118,6 +118,36 @@ def test_multi_step_loss_equals_a_hand_computed_unroll():
     assert out["error_per_step"].shape == (3,)
 
 
+def test_slbo_variant_compares_each_predicted_change_with_the_true_one_in_rms():
+    """SLBO's code: the error of step t is delta(o^_t, a_t) - (o_{t+1} - o_t), from the unrolled o^_t, and its
+    norm is divided by sqrt(obs_dim)."""
+    a = torch.tensor([[0.1, -0.2], [0.3, 0.0]])
+    b = torch.tensor([[1.0, 0.5]])
+    model = _linear_model(a, b)
+    std = torch.tensor([2.0, 0.5])
+    model.target_normalizer.std.copy_(std)
+    model.target_normalizer.mean.zero_()
+    g = torch.Generator().manual_seed(4)
+    obs, act, nxt = torch.randn(5, 2, 2, generator=g), torch.randn(5, 2, 1, generator=g), torch.randn(5, 2, 2, generator=g)
+    td = TensorDict(observation=obs, action=act, batch_size=[5, 2])
+    td["next", "observation"] = nxt
+    td["next", "done"] = torch.zeros(5, 2, 1, dtype=torch.bool)
+    out = MultiStepDynamicsLoss(model, error="delta", norm="rms")(td)
+    total = 0.0
+    for n in range(5):
+        state = obs[n, 0]
+        for t in range(2):
+            delta = ((state @ a) + act[n, t] @ b) * std
+            total += torch.linalg.norm((delta - (nxt[n, t] - obs[n, t])) / std) / 2**0.5
+            state = state + delta
+    torch.testing.assert_close(out["loss_dynamics"], total / 10)
+    # the first step is the same under both forms; the second differs by the accumulated error
+    state_form = MultiStepDynamicsLoss(model)(td)
+    torch.testing.assert_close(out["error_per_step"][0] * 2**0.5, state_form["error_per_step"][0])
+    with pytest.raises(ValueError, match="error"):
+        MultiStepDynamicsLoss(model, error="states")
+
+
 def test_multi_step_loss_with_one_step_equals_the_norm_of_the_one_step_error():
     model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(8,))
     td = _batch((6, 1))

@@ -4,9 +4,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 
 from torchrl_mbrl.bench.config import find_recipes
+from torchrl_mbrl.record import Run
 
 RECIPES = find_recipes(Path(__file__).resolve().parents[2] / "recipes")
 
@@ -36,3 +38,32 @@ def run_recipe(tmp_path):
 @pytest.fixture
 def recipe_config():
     return compose_config
+
+
+@pytest.fixture
+def die_after():
+    """``die_after(monkeypatch, steps)``: the run crashes (as if killed) once it has recorded ``steps`` env steps."""
+
+    def patch(monkeypatch, steps: int):
+        original = Run.record
+
+        def record(self, batch):
+            out = original(self, batch)
+            if self.env_steps >= steps:
+                raise KeyboardInterrupt("killed")
+            return out
+
+        monkeypatch.setattr(Run, "record", record)
+
+    return patch
+
+
+@pytest.fixture
+def one_thread():
+    """Pin torch to one thread for the test: learning tests run beside other work, and the CG and line search
+    of TRPO-based recipes amplify multi-threaded matmuls' last-bit differences into different (if equally good)
+    runs, which would break bitwise resume comparisons."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -50,25 +50,12 @@ def test_a_finished_run_is_not_overwritten(run_recipe, tmp_path):
         run_recipe("ppo", "env=Pendulum", "logger=none", *TINY["ppo"])
 
 
-def _die_after(monkeypatch, steps: int):
-    """Make the run crash (as if killed) once it has recorded ``steps`` env steps."""
-    original = Run.record
-
-    def record(self, batch):
-        out = original(self, batch)
-        if self.env_steps >= steps:
-            raise KeyboardInterrupt("killed")
-        return out
-
-    monkeypatch.setattr(Run, "record", record)
-
-
 @pytest.mark.parametrize("algo", ["sac", "ppo"])
-def test_resume_continues_exactly(run_recipe, tmp_path, monkeypatch, algo):
+def test_resume_continues_exactly(run_recipe, tmp_path, monkeypatch, die_after, algo):
     common = ["env=Pendulum", "logger=csv", "checkpoint_every=400", *TINY[algo][1:], "total_steps=800"]
     straight = run_recipe(algo, *common, run_dir=tmp_path / "straight")
     with monkeypatch.context() as patch:
-        _die_after(patch, 600)  # after the checkpoint at 400: steps 400-600 are lost and redone
+        die_after(patch, 600)  # after the checkpoint at 400: steps 400-600 are lost and redone
         with pytest.raises(KeyboardInterrupt):
             run_recipe(algo, *common, run_dir=tmp_path / "killed")
     assert RunResults.load(tmp_path / "killed" / "results.json").status == "failed"

@@ -45,6 +45,13 @@ def test_every_recipe_default_validates_on_every_env(recipe_config, algo):
         ("gt_rs", ["reward=learned"], ["model=ground_truth: needs an MBBL env with its analytic reward (env=InvertedPendulum, "
                                        "reward=learned)"]),
         ("pets_cem", ["action_repeat=4"], ["action_repeat=4: the suite's envs keep MBBL's own frame skip; use 1"]),
+        ("me_trpo", ["member_mode=each", "kl_tolerance=0.5"],
+         ["kl_tolerance=0.5: expected a number >= 1 or null",
+          "member_mode='each': expected one of shared_per_step, per_step, per_rollout, model"]),
+        ("me_trpo", ["imagined_steps=100"], ["imagined_steps=100: at least one rollout of the horizon (200 for Pendulum)"]),
+        ("slbo", ["stage_steps=0", "model_loss_error=x"],
+         ["stage_steps=0: expected an integer >= 1", "model_loss_error='x': expected one of delta, state"]),
+        ("slbo", ["eval_steps=10"], ["eval_steps=10: metric_stream=eval needs at least one episode (200 steps)"]),
         ("gt_rs", ["model=probabilistic"], [f"{k}: missing (model=probabilistic learns a model)" for k in (
             "num_members", "hidden_sizes", "activation", "weight_decay", "propagation", "sample_aleatoric",
             "whiten_targets", "model_lr",

@@ -197,3 +197,80 @@ def test_mbbl_rs_fit_holds_out_from_the_newest_batch_and_trains_every_epoch(monk
     assert len(buffer) == 300, "the newest batch is the recipe's to store"
     empty = TensorDictReplayBuffer(storage=LazyTensorStorage(1000))
     assert DynamicsTrainer(model, epochs=1, holdout_ratio=0.33, early_stopping=False, seed=0).fit(empty, newest=new).epochs == 1
+
+
+class StepCounter:
+    """Counts a torch optimiser's steps through its step hook."""
+
+    def __init__(self, optimizer):
+        self.count = 0
+        optimizer.register_step_post_hook(lambda *args: setattr(self, "count", self.count + 1))
+
+
+def test_fit_by_steps_takes_exactly_that_many_optimiser_steps():
+    data = pendulum_transitions(300)
+    model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(16,))
+    trainer = DynamicsTrainer(model, batch_size=64, holdout_ratio=0.0, seed=0)
+    counter = StepCounter(trainer.optimizer)
+    for steps in (1, 7, 100):  # under an epoch (5 batches), across epochs
+        before = counter.count
+        result = trainer.fit(data, steps=steps)
+        assert counter.count - before == steps and result.epochs == -(-steps // 5)
+    assert trainer.total_steps == 108
+    with pytest.raises(ValueError, match="steps"):
+        trainer.fit(data, steps=0)
+
+
+def test_the_optimiser_persists_across_fits_unless_reset():
+    data = pendulum_transitions(200)
+    model = EnsembleWorldModel(3, 1, num_members=1, hidden_sizes=(8,))
+    trainer = DynamicsTrainer(model, batch_size=50, holdout_ratio=0.0, seed=0)
+    optimizer = trainer.optimizer
+    trainer.fit(data, steps=3)
+    trainer.fit(data, steps=4)
+    assert trainer.optimizer is optimizer
+    assert int(next(iter(optimizer.state.values()))["step"]) == 7  # Adam's moments carry over
+    resetting = DynamicsTrainer(model, batch_size=50, holdout_ratio=0.0, reset_optimizer=True, seed=0)
+    resetting.fit(data, steps=3)
+    resetting.fit(data, steps=4)
+    assert int(next(iter(resetting.optimizer.state.values()))["step"]) == 4
+
+
+def test_frozen_normalisers_stay_as_the_caller_set_them():
+    data = pendulum_transitions(200)
+    model = EnsembleWorldModel(3, 1, num_members=1, hidden_sizes=(8,))
+    model.fit_normalizers(data["observation"] * 3, data["action"], data["next", "observation"] * 3)
+    mean = model.input_normalizer.mean.clone()
+    DynamicsTrainer(model, holdout_ratio=0.0, refit_normalizers=False, seed=0).fit(data, steps=2)
+    assert torch.equal(model.input_normalizer.mean, mean)
+    DynamicsTrainer(model, holdout_ratio=0.0, seed=0).fit(data, steps=2)
+    assert not torch.equal(model.input_normalizer.mean, mean)
+
+
+def test_validation_every_k_epochs_with_patience_in_epochs_and_the_last_weights_kept():
+    data = pendulum_transitions(400)
+    model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(16,))
+    # lr 0: validation never improves, so the fit stops once patience epochs have passed without improvement
+    trainer = DynamicsTrainer(model, lr=0.0, epochs=100, eval_every=5, patience=20, improvement_threshold=0.0,
+                              holdout_ratio=0.25, bootstrap=False, seed=0)
+    result = trainer.fit(data)
+    assert result.epochs == 20 and len(result.val_mse) == 4  # validated at epochs 5, 10, 15, 20
+    # restore_best=False keeps the weights of the last epoch (those a fit without early stopping ends with);
+    # restore_best=True the best validated ones. 40 transitions and a 64x64 net overfit: the best is not the last.
+    small = pendulum_transitions(40)
+
+    def fitted(**kwargs):
+        torch.manual_seed(0)
+        model = EnsembleWorldModel(3, 1, num_members=1, hidden_sizes=(64, 64))
+        trainer = DynamicsTrainer(model, lr=0.01, epochs=60, eval_every=2, patience=1000, holdout_ratio=0.25,
+                                  batch_size=8, bootstrap=False, seed=0, **kwargs)
+        return model, trainer.fit(small), trainer
+
+    last, _, _ = fitted(restore_best=False)
+    plain, _, _ = fitted(early_stopping=False)
+    assert all(torch.equal(a, b) for a, b in zip(last.parameters(), plain.parameters()))
+    best, result, _ = fitted(restore_best=True)
+    history = [v[0] for v in result.val_mse]
+    assert result.best_val_mse[0] == min(history)
+    assert history.index(min(history)) < len(history) - 1, history
+    assert any(not torch.equal(a, b) for a, b in zip(best.parameters(), last.parameters()))

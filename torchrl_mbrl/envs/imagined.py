@@ -272,7 +272,7 @@ class ImaginedEnv(ModelBasedEnvBase):
         members = tensordict.get(self._member_key, None) if self._uses_members else None
         prev = tensordict.get("terminated", None)
         with self._autocast(obs.device):
-            next_obs, reward, terminated = self._transition(obs, action, members, prev, self._generator)
+            next_obs, reward, terminated = self.step_tensors(obs, action, members, prev, self._generator)
         out = TensorDict(
             {
                 self._obs_key: next_obs,
@@ -349,7 +349,7 @@ class ImaginedEnv(ModelBasedEnvBase):
         with self._autocast(observation.device):
             for t in range(horizon):
                 action = actions[..., t, :]
-                next_obs, reward, terminated = self._transition(obs, action, members, terminated, generator)
+                next_obs, reward, terminated = self.step_tensors(obs, action, members, terminated, generator)
                 returns = returns + discount * reward.squeeze(-1)
                 discount *= gamma
                 if record is not None:
@@ -378,7 +378,19 @@ class ImaginedEnv(ModelBasedEnvBase):
             return self.world_model.predict(obs, action, return_reward=True, **kwargs)
         return self.world_model.predict(obs, action, **kwargs), None
 
-    def _transition(self, obs, action, members, prev_terminated, generator):
+    def step_tensors(
+        self,
+        obs: torch.Tensor,
+        action: torch.Tensor,
+        members: torch.Tensor | None = None,
+        prev_terminated: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One imagined transition at tensor level, the step of :meth:`_step` and :meth:`imagine` without
+        any TensorDict: ``(next_observation, reward (..., 1), terminated (..., 1))`` under the termination
+        handling (``prev_terminated``: the rows already terminated, for ``"mask"``). ``members`` and
+        ``generator`` go to the model's ``predict`` where it takes them. Rollout sources that run their own
+        loop (:class:`~torchrl_mbrl.collectors.ImaginedCollector`) call it directly."""
         next_obs, reward = self._predict(obs, action, members, generator)
         if reward is None:
             scored = next_obs if self.reward_observation == "next" else obs

@@ -1,9 +1,14 @@
 """Learned models: vectorised ensembles and world models."""
 from __future__ import annotations
 
-from torchrl_mbrl.modules.actors import deterministic_actor, gaussian_actor, q_network, value_network
+from torchrl_mbrl.modules.baseline import LinearFeatureBaseline
+from torchrl_mbrl.modules.actors import (
+    deterministic_actor, gaussian_actor, gaussian_network, q_network, reset_log_std, value_network,
+)
+from torchrl_mbrl.modules.exploration import OrnsteinUhlenbeckNoise
 from torchrl_mbrl.modules.ensemble import ACTIVATIONS, EnsembleLinear, EnsembleMLP
 from torchrl_mbrl.modules.normalizer import Normalizer, RunningMoments
+from torchrl_mbrl.modules.task_policy import TaskCyclingPolicy
 from torchrl_mbrl.modules.world_model import PROPAGATIONS, EnsembleWorldModel, Propagation
 
 __all__ = [
@@ -12,11 +17,16 @@ __all__ = [
     "EnsembleLinear",
     "EnsembleMLP",
     "EnsembleWorldModel",
+    "LinearFeatureBaseline",
     "Normalizer",
+    "OrnsteinUhlenbeckNoise",
     "Propagation",
     "RunningMoments",
+    "TaskCyclingPolicy",
     "deterministic_actor",
     "gaussian_actor",
+    "gaussian_network",
     "q_network",
+    "reset_log_std",
     "value_network",
 ]

@@ -12,7 +12,7 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNorm
 
 from torchrl_mbrl.modules.activations import activation_class
 
-__all__ = ["deterministic_actor", "gaussian_actor", "q_network", "value_network"]
+__all__ = ["deterministic_actor", "gaussian_actor", "gaussian_network", "q_network", "reset_log_std", "value_network"]
 
 
 def gaussian_actor(
@@ -62,6 +62,40 @@ def gaussian_actor(
     return ProbabilisticActor(
         module, in_keys=["loc", "scale"], out_keys=[action_key], distribution_class=IndependentNormal, return_log_prob=True
     )
+
+
+def gaussian_network(actor: ProbabilisticActor, observation_key: NestedKey = "observation") -> torch.nn.Module:
+    """The network of a Gaussian ``ProbabilisticActor`` (``observation -> (loc, scale)``, ``IndependentNormal``),
+    e.g. :func:`~torchrl_mbrl.modules.gaussian_actor`'s: what a functional view of the policy calls."""
+    parts = list(getattr(actor, "module", ()))
+    if len(parts) != 2 or getattr(parts[1], "distribution_class", None) is not IndependentNormal:
+        raise TypeError("expected a ProbabilisticActor of one network writing loc and scale, with IndependentNormal "
+                        "(torchrl_mbrl.modules.gaussian_actor)")
+    head = parts[0]
+    if list(head.in_keys) != [observation_key] or list(head.out_keys) != ["loc", "scale"]:
+        raise TypeError(f"the actor's network must read {observation_key!r} and write loc, scale; it reads "
+                        f"{head.in_keys} and writes {head.out_keys}")
+    return head.module
+
+
+@torch.no_grad()
+def reset_log_std(actor: nn.Module, log_std: float = 0.0) -> None:
+    """Set the state-independent log-std of a :func:`gaussian_actor` (unsquashed) back to ``log_std``, in
+    place; ME-TRPO reset it to 0 before each policy phase, keeping the mean network.
+
+    Examples:
+        >>> actor = gaussian_actor(3, 2, init_log_std=-1.0)
+        >>> reset_log_std(actor, 0.0)
+        >>> from tensordict import TensorDict
+        >>> actor(TensorDict(observation=torch.zeros(1, 3), batch_size=[1]))["scale"].tolist()
+        [[1.0, 1.0]]
+    """
+    scales = [m for m in actor.modules() if isinstance(m, AddStateIndependentNormalScale)]
+    if not scales or any(m.scale_mapping != "exp" for m in scales):
+        raise ValueError("reset_log_std needs an actor with a state-independent, exp-mapped scale "
+                         "(gaussian_actor(..., squashed=False, state_dependent_std=False))")
+    for module in scales:
+        module.state_independent_scale.fill_(log_std)
 
 
 def deterministic_actor(

@@ -36,9 +36,11 @@ class EnsembleLinear(nn.Module):
         nn.init.trunc_normal_(self.weight, std=std, a=-2 * std, b=2 * std)
         nn.init.zeros_(self.bias)
 
-    def forward(self, x: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, members: torch.Tensor | slice | None = None) -> torch.Tensor:
         weight, bias = self.weight, self.bias
-        if members is not None:
+        if isinstance(members, slice):  # a range of members: views of the weights, no copy
+            weight, bias = weight[members], bias[members]
+        elif members is not None:
             weight, bias = weight.index_select(0, members), bias.index_select(0, members)
         if x.shape[0] != weight.shape[0]:  # one input shared by every member
             x = x.expand(weight.shape[0], *x.shape[1:])
@@ -112,11 +114,12 @@ class EnsembleMLP(nn.Module):
             self.max_logvar = nn.Parameter(torch.full((num_members, 1, out_features), float(max_logvar)))
 
     def forward(
-        self, x: torch.Tensor, members: torch.Tensor | None = None, *, with_logvar: bool = True
+        self, x: torch.Tensor, members: torch.Tensor | slice | None = None, *, with_logvar: bool = True
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``(K or 1, N, in) -> mean (K, N, out), logvar (K, N, out) or None``.
 
-        ``members`` (long, ``(E,)``) runs only those members; the leading dim is then E.
+        ``members`` (long, ``(E,)``, or a ``slice`` of members, which runs on views of their weights) runs
+        only those members; the leading dim is then E.
         ``with_logvar=False`` skips the log-variance (returned as None) when only means are needed.
         """
         *hidden, last = self.layers
@@ -130,7 +133,9 @@ class EnsembleMLP(nn.Module):
             return out[..., : self.out_features], None
         mean, raw_logvar = out.split(self.out_features, dim=-1)
         max_lv, min_lv = self.max_logvar, self.min_logvar
-        if members is not None:
+        if isinstance(members, slice):
+            max_lv, min_lv = max_lv[members], min_lv[members]
+        elif members is not None:
             max_lv, min_lv = max_lv.index_select(0, members), min_lv.index_select(0, members)
         logvar = max_lv - nn.functional.softplus(max_lv - raw_logvar.to(max_lv.dtype))
         logvar = min_lv + nn.functional.softplus(logvar - min_lv)

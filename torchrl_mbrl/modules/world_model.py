@@ -316,9 +316,17 @@ class EnsembleWorldModel(TensorDictModuleBase):
         return mu + noise * var.sqrt()
 
     def _grouped(self, x: torch.Tensor, members: torch.Tensor, generator) -> torch.Tensor:
-        """Run each row through its own member: rows sorted by member into a padded ``(E, m, d)`` block,
-        one batched forward, then scattered back. Balanced assignments need no padding."""
+        """Run each row through its own member: rows sorted by member into a padded ``(E, m, d)`` block over
+        the E members that have rows, one batched forward, then scattered back. Balanced assignments need no
+        padding; one member for every row (ME-TRPO's draw per step) runs that member alone."""
         n = x.shape[0]
+        # one member for the whole batch (an expanded index, or equal indices): that member alone, on views
+        if n and (members.stride(0) == 0 or bool((members == members[0]).all())):
+            member = int(members[0])
+            if member not in self.elites.tolist():
+                raise ValueError(f"member indices must be elites {self.elites.tolist()}, got {[member]}")
+            mean, logvar = self.net(x.unsqueeze(0), slice(member, member + 1), with_logvar=self._needs_logvar())
+            return self._sample(mean.float(), None if logvar is None else logvar.float(), generator)[0]
         slot_of = torch.full((self.num_members,), -1, dtype=torch.long, device=x.device)
         slot_of[self.elites] = torch.arange(self.elites.numel(), device=x.device)
         slots = slot_of[members]

@@ -1,7 +1,9 @@
-"""Loss modules following TorchRL's LossModule contract."""
+"""Loss modules following TorchRL's LossModule contract, and the natural-gradient step they share."""
 from __future__ import annotations
 
 from torchrl_mbrl.objectives.dynamics import DynamicsLoss, MultiStepDynamicsLoss
-from torchrl_mbrl.objectives.trpo import TRPOLoss, conjugate_gradient
+from torchrl_mbrl.objectives.maml import MAMLTRPOLoss
+from torchrl_mbrl.objectives.natural_gradient import conjugate_gradient, natural_gradient_step
+from torchrl_mbrl.objectives.trpo import TRPOLoss
 
-__all__ = ["DynamicsLoss", "MultiStepDynamicsLoss", "TRPOLoss", "conjugate_gradient"]
+__all__ = ["DynamicsLoss", "MAMLTRPOLoss", "MultiStepDynamicsLoss", "TRPOLoss", "conjugate_gradient", "natural_gradient_step"]

@@ -1,6 +1,7 @@
 """Losses that fit world models: single-step (MSE / Gaussian NLL) and SLBO's multi-step unroll."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -119,10 +120,14 @@ class MultiStepDynamicsLoss(LossModule):
 
     On contiguous slices ``o_0, a_0, ..., a_{H-1}, o_H`` (time = the last batch dimension, e.g. from a
     ``SliceSampler`` reshaped to ``(N, H)``), each member unrolls open loop from ``o_0``:
-    ``o^_{t+1} = o^_t + delta_mean(o^_t, a_t)``, and the loss is the L2 norm (not squared) of the
-    error ``(o^_{t+1} - o_{t+1}) / std(delta)`` averaged over steps and rows, summed over members. Steps
-    after a ``done`` inside a slice are masked out (the step into it counts), so episode ends are
-    respected even when slices cross them. Probabilistic members unroll their means.
+    ``o^_{t+1} = o^_t + delta_mean(o^_t, a_t)``, and the loss is the norm (not squared) of each step's
+    error in units of ``std(delta)``, averaged over steps and rows, summed over members. The error is
+    ``error="state"``: ``o^_{t+1} - o_{t+1}`` (the accumulated error of the unrolled state), or
+    ``error="delta"``: ``delta_mean(o^_t, a_t) - (o_{t+1} - o_t)`` (each step's predicted change against
+    the true one, from the unrolled state: what SLBO's code computed); the norm is ``"l2"`` or ``"rms"``
+    (the L2 norm over ``sqrt(obs_dim)``, SLBO's code). Steps after a ``done`` inside a slice are masked out
+    (the step into it counts), so episode ends are respected even when slices cross them. Probabilistic
+    members unroll their means.
 
     Returns ``loss_dynamics``, ``loss_weight_decay`` (and ``loss_logvar_bounds`` for probabilistic
     members), and the detached diagnostic ``error_per_step`` (mean norm at each of the H steps).
@@ -130,6 +135,8 @@ class MultiStepDynamicsLoss(LossModule):
     Args:
         model: the world model to fit.
         logvar_bound_coeff: as :class:`DynamicsLoss`.
+        error: ``"state"`` or ``"delta"`` (see above).
+        norm: ``"l2"`` or ``"rms"``.
 
     Examples:
         >>> from torchrl_mbrl.modules import EnsembleWorldModel
@@ -154,8 +161,12 @@ class MultiStepDynamicsLoss(LossModule):
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
 
-    def __init__(self, model: EnsembleWorldModel, *, logvar_bound_coeff: float = 0.01):
+    def __init__(self, model: EnsembleWorldModel, *, logvar_bound_coeff: float = 0.01, error: str = "state",
+                 norm: str = "l2"):
         super().__init__()
+        if error not in ("state", "delta") or norm not in ("l2", "rms"):
+            raise ValueError(f"unknown error={error!r} or norm={norm!r}; valid: error state, delta; norm l2, rms")
+        self.error, self.norm = error, norm
         if model.learns_reward:
             raise ValueError("MultiStepDynamicsLoss fits the dynamics only; train a model with a reward head with DynamicsLoss")
         self.model = model
@@ -191,10 +202,16 @@ class MultiStepDynamicsLoss(LossModule):
         std = model.target_normalizer.std
         state = obs[:, :, 0]
         errors = []
+        scale = math.sqrt(obs.shape[-1]) if self.norm == "rms" else 1.0
         for t in range(horizon):
             mean, _ = model.member_outputs(state, act[:, :, t])
-            state = state + model.target_normalizer.inverse(mean)
-            errors.append(((state - nxt[:, :, t]) / std).norm(dim=-1))
+            delta = model.target_normalizer.inverse(mean)
+            if self.error == "delta":
+                error = delta - (nxt[:, :, t] - obs[:, :, t])
+            else:
+                error = state + delta - nxt[:, :, t]
+            state = state + delta
+            errors.append((error / std).norm(dim=-1) / scale)
         err = torch.stack(errors, -1)  # (K, N, H)
         weight = alive.to(err.dtype)
         per_member_loss = (err * weight).sum(dim=(-2, -1)) / weight.sum(dim=(-2, -1)).clamp_min(1.0)

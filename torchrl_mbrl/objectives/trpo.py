@@ -1,44 +1,18 @@
 """TRPO: a TorchRL loss module with the natural-gradient update (conjugate gradient + line search)."""
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
 from tensordict.utils import NestedKey
-from torch.nn.utils import parameters_to_vector, vector_to_parameters
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator
 
+from torchrl_mbrl.objectives.natural_gradient import check_step_settings, conjugate_gradient, natural_gradient_step
+
 __all__ = ["TRPOLoss", "conjugate_gradient"]
-
-
-def conjugate_gradient(
-    matvec: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, *, iters: int = 10, tol: float = 1e-10
-) -> torch.Tensor:
-    """Solve ``A x = b`` for symmetric positive-definite ``A`` given only ``v -> A v``.
-
-    Examples:
-        >>> a = torch.tensor([[4.0, 1.0], [1.0, 3.0]])
-        >>> conjugate_gradient(lambda v: a @ v, torch.tensor([1.0, 2.0]))
-        tensor([0.0909, 0.6364])
-    """
-    x = torch.zeros_like(b)
-    r, p = b.clone(), b.clone()
-    rr = r @ r
-    for _ in range(iters):
-        if rr < tol:
-            break
-        ap = matvec(p)
-        alpha = rr / (p @ ap)
-        x = x + alpha * p
-        r = r - alpha * ap
-        rr_new = r @ r
-        p = r + (rr_new / rr) * p
-        rr = rr_new
-    return x
 
 
 class TRPOLoss(LossModule):
@@ -65,6 +39,8 @@ class TRPOLoss(LossModule):
         damping: added to the Fisher-vector products.
         cg_iters: conjugate-gradient iterations.
         max_backtracks / backtrack_ratio: the line search (fractions ``ratio^0 .. ratio^(max_backtracks-1)``).
+        kl_tolerance / accept_ratio: the line search's acceptance rule (see
+            :func:`~torchrl_mbrl.objectives.natural_gradient_step`).
         entropy_coeff: entropy bonus in the surrogate (SLBO: 0.005).
         critic_coeff: weight of ``loss_critic``.
         normalize_advantage: standardise advantages per batch.
@@ -113,20 +89,19 @@ class TRPOLoss(LossModule):
         cg_iters: int = 10,
         max_backtracks: int = 10,
         backtrack_ratio: float = 0.5,
+        kl_tolerance: float = 1.0,
+        accept_ratio: float = 0.0,
         entropy_coeff: float = 0.0,
         critic_coeff: float = 1.0,
         normalize_advantage: bool = True,
     ):
         super().__init__()
-        if max_kl <= 0 or damping < 0 or cg_iters < 1 or max_backtracks < 1 or not 0 < backtrack_ratio < 1:
-            raise ValueError(
-                f"need max_kl > 0, damping >= 0, cg_iters >= 1, max_backtracks >= 1, 0 < backtrack_ratio < 1; "
-                f"got {max_kl}, {damping}, {cg_iters}, {max_backtracks}, {backtrack_ratio}"
-            )
+        check_step_settings(max_kl, damping, cg_iters, max_backtracks, backtrack_ratio, kl_tolerance, accept_ratio)
         self.actor_network = actor_network
         self.critic_network = critic_network
         self.max_kl, self.damping, self.cg_iters = max_kl, damping, cg_iters
         self.max_backtracks, self.backtrack_ratio = max_backtracks, backtrack_ratio
+        self.kl_tolerance, self.accept_ratio = kl_tolerance, accept_ratio
         self.entropy_coeff, self.critic_coeff = entropy_coeff, critic_coeff
         self.normalize_advantage = normalize_advantage
 
@@ -199,39 +174,22 @@ class TRPOLoss(LossModule):
 
     # ---- the update ---------------------------------------------------------------------------------------
     def update_actor(self, tensordict: TensorDictBase) -> TensorDict:
-        """One TRPO step on the actor, in place. Returns detached diagnostics: ``surrogate`` before the
-        step, ``improvement``, ``kl`` after it, ``step_fraction`` (0: rejected) and ``expected_improvement``."""
+        """One TRPO step on the actor, in place (:func:`~torchrl_mbrl.objectives.natural_gradient_step`).
+        Returns detached diagnostics: ``surrogate`` before the step, ``improvement``, ``kl`` after it,
+        ``step_fraction`` (0: rejected) and ``expected_improvement``."""
         advantage = self._advantage(tensordict).reshape(-1)  # GAE runs along the time (last) dimension first
         tensordict = tensordict.reshape(-1)
-        params = [p for p in self.actor_network.parameters() if p.requires_grad]
         with torch.no_grad():
             old_dist = self._dist(tensordict)
             old_log_prob = old_dist.log_prob(tensordict.get(self.tensor_keys.action))
-        surrogate = self.surrogate(tensordict, old_log_prob, advantage)
-        grad = torch.cat([g.reshape(-1) for g in torch.autograd.grad(surrogate, params)])
-        old_params = parameters_to_vector(params).detach()
-        stats = {"surrogate": surrogate.detach(), "improvement": torch.zeros(()), "kl": torch.zeros(()),
-                 "step_fraction": torch.zeros(()), "expected_improvement": torch.zeros(())}
-        if not torch.isfinite(grad).all() or grad.abs().max() == 0:
-            return TensorDict(stats, batch_size=[])
-        direction = conjugate_gradient(
-            lambda v: self.fisher_vector_product(tensordict, old_dist, v), grad, iters=self.cg_iters
+        stats = natural_gradient_step(
+            list(self.actor_network.parameters()),
+            lambda: self.surrogate(tensordict, old_log_prob, advantage),
+            lambda: self.mean_kl(tensordict, old_dist),
+            max_kl=self.max_kl, damping=self.damping, cg_iters=self.cg_iters,
+            max_backtracks=self.max_backtracks, backtrack_ratio=self.backtrack_ratio,
+            kl_tolerance=self.kl_tolerance, accept_ratio=self.accept_ratio,
         )
-        shs = direction @ self.fisher_vector_product(tensordict, old_dist, direction)
-        step = torch.sqrt(2 * self.max_kl / shs.clamp_min(1e-12)) * direction
-        expected = grad @ step
-        stats["expected_improvement"] = expected.detach()
-        fraction = 1.0
-        with torch.no_grad():
-            for _ in range(self.max_backtracks):
-                vector_to_parameters(old_params + fraction * step, params)
-                improvement = self.surrogate(tensordict, old_log_prob, advantage) - surrogate
-                kl = self.mean_kl(tensordict, old_dist)
-                if torch.isfinite(kl) and kl <= self.max_kl and improvement > 0:
-                    stats.update(improvement=improvement, kl=kl, step_fraction=torch.tensor(fraction))
-                    return TensorDict(stats, batch_size=[])
-                fraction *= self.backtrack_ratio
-            vector_to_parameters(old_params, params)  # no acceptable step: keep the old policy
         return TensorDict(stats, batch_size=[])
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:

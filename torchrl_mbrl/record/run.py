@@ -327,14 +327,15 @@ class Run:
             self._last_log = time.perf_counter()
 
     @torch.no_grad()
-    def evaluate(self, policy, env: EnvBase, *, steps: int) -> list[float]:
-        """Play ``policy`` deterministically (its mode: ``ExplorationType.DETERMINISTIC``) on ``env`` (not the
-        training env) for up to ``steps`` env steps, episode after episode, as rlkit's evaluation did: an
-        episode cut short by the step budget is dropped. The complete episodes are recorded at the current
-        training step (``eval/episode_return``, the results' ``eval_*``); their returns are returned."""
+    def evaluate(self, policy, env: EnvBase, *, steps: int, deterministic: bool = True) -> list[float]:
+        """Play ``policy`` deterministically (its mode: ``ExplorationType.DETERMINISTIC``; ``deterministic=False``:
+        sampled, as SLBO evaluated) on ``env`` (not the training env) for up to ``steps`` env steps, episode
+        after episode, as rlkit's evaluation did: an episode cut short by the step budget is dropped. The
+        complete episodes are recorded at the current training step (``eval/episode_return``, the results'
+        ``eval_*``); their returns are returned."""
         horizon = getattr(env, "horizon", None) or steps
         returns, remaining = [], steps
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
+        with set_exploration_type(ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM):
             while remaining > 0:
                 episode = env.rollout(min(remaining, horizon), policy, break_when_any_done=True)
                 remaining -= episode.numel()

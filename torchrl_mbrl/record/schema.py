@@ -32,7 +32,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from torchrl_mbrl.modules.activations import ACTIVATIONS
 from torchrl_mbrl.record.run import LOGGERS, METRIC_STREAMS
 
-__all__ = ["ConfigError", "OffPolicySettings", "OnPolicySettings", "RunSettings", "check_config", "exit_on_config_error", "setting"]
+__all__ = ["ConfigError", "DynaSettings", "EnsembleDynaSettings", "OffPolicySettings", "OnPolicySettings", "RunSettings", "check_config", "exit_on_config_error", "setting"]
 
 S = TypeVar("S", bound="RunSettings")
 
@@ -172,6 +172,46 @@ class OnPolicySettings(RunSettings):
     entropy_coeff: float = setting(ge=0)
     value_lr: float = setting(gt=0)
     value_epochs: int = setting(ge=1)
+
+
+@dataclass
+class DynaSettings(RunSettings):
+    """The keys the Dyna recipes (ME-TRPO, SLBO, MB-MPO) share: the policy and the TRPO step.
+    ``kl_tolerance``: the line search accepts a KL up to ``kl_tolerance x max_kl`` (None: no KL check)."""
+
+    policy_hidden_sizes: list[int] = setting(ge=1)
+    policy_activation: str = setting(choices=ACTIVATIONS)
+    init_log_std: float = setting()
+    gamma: float = setting(ge=0, le=1)
+    gae_lambda: float = setting(ge=0, le=1)
+    max_kl: float = setting(gt=0)
+    damping: float = setting(ge=0)
+    cg_iters: int = setting(ge=1)
+    max_backtracks: int = setting(ge=1)
+    kl_tolerance: float | None = setting(ge=1)
+
+    def trpo_options(self) -> dict[str, Any]:
+        """These settings as :class:`~torchrl_mbrl.objectives.TRPOLoss` keywords."""
+        return {"max_kl": self.max_kl, "damping": self.damping, "cg_iters": self.cg_iters,
+                "max_backtracks": self.max_backtracks,
+                "kl_tolerance": math.inf if self.kl_tolerance is None else self.kl_tolerance}
+
+
+@dataclass
+class EnsembleDynaSettings(DynaSettings):
+    """:class:`DynaSettings` plus the keys of an ensemble fitted on a replay buffer with early stopping
+    (ME-TRPO, MB-MPO)."""
+
+    buffer_size: int = setting(ge=1)
+    num_members: int = setting(ge=1)
+    hidden_sizes: list[int] = setting(ge=1)
+    activation: str = setting(choices=ACTIVATIONS)
+    model_lr: float = setting(gt=0)
+    model_batch_size: int = setting(ge=1)
+    model_epochs: int = setting(ge=1)
+    holdout_ratio: float = setting(ge=0, lt=1)
+    patience: int = setting(ge=1)
+    restore_best: bool = setting()
 
 
 _TYPE_WORDS = {int: "an integer", float: "a number", str: "a string", bool: "true or false", type(None): "null"}

@@ -67,13 +67,16 @@ def drop_nonfinite(
 class DynamicsTrainer:
     """Fits an :class:`~torchrl_mbrl.modules.EnsembleWorldModel` on the transitions of a replay buffer.
 
-    Each :meth:`fit`: refits the normalisers on the training rows, holds out a random validation split,
-    trains each member on its own bootstrap resample (or its own shuffle of all rows) with the given
-    loss, evaluates every member's validation MSE (whitened targets) each epoch, stops once no member
-    has improved by ``improvement_threshold`` (relative) for ``patience`` epochs, restores every member's
-    best weights, and keeps the ``num_elites`` best members as the model's elites. With no hold-out it
-    trains ``epochs`` epochs and keeps all members. Losses are logged per epoch
-    (``model/train_loss``, ``model/val_mse``) to a TorchRL logger when given.
+    Each :meth:`fit`: refits the normalisers on the training rows (unless ``refit_normalizers=False``),
+    holds out a random validation split, trains each member on its own bootstrap resample (or its own
+    shuffle of all rows) with the given loss, evaluates every member's validation MSE (whitened targets)
+    every ``eval_every`` epochs, stops once no member has improved by ``improvement_threshold`` (relative)
+    for ``patience`` epochs, restores every member's best weights (``restore_best``), and keeps the
+    ``num_elites`` best members as the model's elites. With no hold-out it trains ``epochs`` epochs and
+    keeps all members; ``fit(data, steps=N)`` takes exactly N optimiser steps instead (SLBO's 100 model
+    steps between policy phases), scoring the hold-out once at the end. The optimiser persists across fits
+    unless ``reset_optimizer``. Losses are logged per epoch (``model/train_loss``, ``model/val_mse``) to a
+    TorchRL logger when given.
 
     Args:
         model: the ensemble to fit.
@@ -83,7 +86,13 @@ class DynamicsTrainer:
         batch_size: rows per member per gradient step.
         epochs: the most epochs per fit.
         holdout_ratio / max_holdout: validation split (fraction, cap in rows); 0 disables it.
-        patience / improvement_threshold: early stopping.
+        patience / improvement_threshold: early stopping (``patience`` in epochs).
+        eval_every: epochs between hold-out evaluations (ME-TRPO: 5).
+        restore_best: on stopping, restore each member's best weights (PETS); False keeps the last ones
+            (ME-TRPO's code).
+        refit_normalizers: refit the input and target whitening at every fit; False leaves them as the
+            caller set them (:meth:`~torchrl_mbrl.modules.EnsembleWorldModel.fit_normalizers`), as SLBO
+            refreshes them once per stage and takes many short fits in between.
         early_stopping: stop on the hold-out and restore each member's best weights (PETS); False trains every
             epoch and only reports the hold-out MSE (MBBL's RS).
         bootstrap: each member trains on its own resample with replacement (PETS); else on all rows.
@@ -124,6 +133,9 @@ class DynamicsTrainer:
         patience: int = 5,
         improvement_threshold: float = 0.01,
         early_stopping: bool = True,
+        eval_every: int = 1,
+        restore_best: bool = True,
+        refit_normalizers: bool = True,
         bootstrap: bool = True,
         num_elites: int | None = None,
         grad_clip: float | None = None,
@@ -139,9 +151,10 @@ class DynamicsTrainer:
     ):
         if not 0 <= holdout_ratio < 1:
             raise ValueError(f"holdout_ratio must be in [0, 1), got {holdout_ratio}")
-        if batch_size < 1 or epochs < 1 or patience < 1 or slice_len < 1:
+        if batch_size < 1 or epochs < 1 or patience < 1 or slice_len < 1 or eval_every < 1:
             raise ValueError(
-                f"batch_size, epochs, patience and slice_len must be >= 1, got {batch_size}, {epochs}, {patience}, {slice_len}"
+                f"batch_size, epochs, patience, slice_len and eval_every must be >= 1, got {batch_size}, {epochs}, "
+                f"{patience}, {slice_len}, {eval_every}"
             )
         if num_elites is not None and not 1 <= num_elites <= model.num_members:
             raise ValueError(f"num_elites must be in [1, {model.num_members}], got {num_elites}")
@@ -154,6 +167,8 @@ class DynamicsTrainer:
         self.holdout_ratio, self.max_holdout = holdout_ratio, max_holdout
         self.patience, self.improvement_threshold = patience, improvement_threshold
         self.early_stopping = early_stopping
+        self.eval_every, self.restore_best, self.refit_normalizers = eval_every, restore_best, refit_normalizers
+        self.total_steps = 0  # optimiser steps across fits
         self.bootstrap, self.num_elites = bootstrap, num_elites
         self.grad_clip, self.reset_optimizer = grad_clip, reset_optimizer
         self.logger = logger
@@ -167,14 +182,18 @@ class DynamicsTrainer:
         self.slice_len, self.done_key = slice_len, done_key
         self.total_epochs = 0  # across fits: the logger's x axis
 
-    def fit(self, data: TensorDictBase | ReplayBuffer, *, epochs: int | None = None,
-            newest: TensorDictBase | None = None) -> FitResult:
+    def fit(self, data: TensorDictBase | ReplayBuffer, *, epochs: int | None = None, steps: int | None = None,
+            newest: TensorDictBase | None = None, refit_normalizers: bool | None = None) -> FitResult:
         """Fit on every transition in ``data`` (a TensorDict of transitions or a replay buffer).
 
-        ``newest``: transitions not (yet) in ``data``, the latest batch, as MBBL's RS fitted: the hold-out is
-        drawn from them only, and the rest of them train with all of ``data``.
+        ``epochs``: the most epochs of this fit (default: the trainer's). ``steps``: exactly this many
+        optimiser steps (minibatches drawn epoch after epoch), with no early stop. ``newest``: transitions
+        not (yet) in ``data``, the latest batch, as MBBL's RS fitted: the hold-out is drawn from them only,
+        and the rest of them train with all of ``data``. ``refit_normalizers``: overrides the trainer's.
 
         The rows are indexed where ``data`` lives and copied to the model's device only if that differs."""
+        if steps is not None and (steps < 1 or epochs is not None):
+            raise ValueError(f"steps= takes a number of optimiser steps >= 1 and no epochs=; got steps={steps}, epochs={epochs}")
         if newest is not None and self.slice_len > 1:
             raise ValueError("newest= holds out single transitions; it does not combine with slice_len > 1")
         rows = self._rows(data) if newest is None or len(data) else None
@@ -209,7 +228,8 @@ class DynamicsTrainer:
             val, train = rows[perm[:n_val]], rows[windows]  # train: (n_windows, slice_len)
         else:
             val, train = rows[perm[:n_val]], rows[perm[n_val:]]
-        model.fit_normalizers(train.get(obs_key), train.get(act_key), train.get(next_key), self._reward(train))
+        if self.refit_normalizers if refit_normalizers is None else refit_normalizers:
+            model.fit_normalizers(train.get(obs_key), train.get(act_key), train.get(next_key), self._reward(train))
         if self.reset_optimizer and not self._custom_optimizer:
             self.optimizer = torch.optim.Adam(model.parameters(), lr=self.lr)
         n_train = train.shape[0]
@@ -223,11 +243,17 @@ class DynamicsTrainer:
         best_state = self._snapshot() if n_val else None
         last_good = self._checkpoint()  # restored if the loss goes non-finite
         stale = 0
-        for _ in range(epochs if epochs is not None else self.epochs):
+        remaining = steps  # optimiser steps left when fitting by steps
+        max_epochs = epochs if epochs is not None else self.epochs
+        while remaining is not None and remaining > 0 or remaining is None and result.epochs < max_epochs:
             shuffle = torch.argsort(torch.rand(k, n_train, generator=self.generator), dim=1)
             order = member_rows.gather(1, shuffle).to(device)
             total, batches = 0.0, 0
             for start in range(0, n_train, self.batch_size):
+                if remaining is not None:
+                    if remaining == 0:
+                        break
+                    remaining -= 1
                 batch = train[order[:, start : start + self.batch_size]]  # (K, B) rows
                 losses = self.loss(batch)
                 loss = sum(v for key, v in losses.items() if key.startswith("loss_"))
@@ -236,6 +262,7 @@ class DynamicsTrainer:
                 if self.grad_clip is not None:
                     torch.nn.utils.clip_grad_norm_(model.parameters(), self.grad_clip)
                 self.optimizer.step()
+                self.total_steps += 1
                 total += float(losses["loss_dynamics"].detach())
                 batches += 1
             result.epochs += 1
@@ -253,7 +280,7 @@ class DynamicsTrainer:
                 )
                 break
             last_good = self._checkpoint()
-            if not n_val:
+            if not n_val or steps is not None or result.epochs % self.eval_every:
                 continue
             mse = self._val_mse(val)
             result.val_mse.append(mse.tolist())
@@ -267,11 +294,15 @@ class DynamicsTrainer:
                 self._snapshot(into=best_state, members=improved.nonzero().flatten())
                 stale = 0
             else:
-                stale += 1
+                stale += self.eval_every
                 if stale >= self.patience:
                     break
+        if n_val and steps is not None:  # fitted by steps: the hold-out scored once, at the end
+            best = self._val_mse(val)
+            result.val_mse.append(best.tolist())
+            self._log("model/val_mse", float(best.mean()))
         if n_val:
-            if self.early_stopping:
+            if self.early_stopping and self.restore_best and steps is None:
                 self._restore(best_state)
             result.best_val_mse = best.tolist()
             keep = self.num_elites or k
@@ -284,12 +315,14 @@ class DynamicsTrainer:
 
     def state_dict(self) -> dict:
         """Optimiser, RNG and epoch counter (the model saves itself), for checkpoint / resume."""
-        return {"optimizer": self.optimizer.state_dict(), "generator": self.generator.get_state(), "total_epochs": self.total_epochs}
+        return {"optimizer": self.optimizer.state_dict(), "generator": self.generator.get_state(),
+                "total_epochs": self.total_epochs, "total_steps": self.total_steps}
 
     def load_state_dict(self, state: dict) -> None:
         self.optimizer.load_state_dict(state["optimizer"])
         self.generator.set_state(state["generator"])
         self.total_epochs = state["total_epochs"]
+        self.total_steps = state.get("total_steps", 0)
 
     def member_rows(self, n_train: int) -> torch.Tensor:
         """``(K, n_train)`` training-row indices of each member for one fit: a bootstrap resample with

@@ -1,0 +1,203 @@
+"""MB-MPO on the MBBL suite: a policy meta-learned (MAML, TRPO outer step) to adapt to any ensemble member.
+
+Model-Based Meta-Policy-Optimization, Clavera et al. 2018, https://arxiv.org/abs/1809.05214, with the
+settings MBBL tuned. Each task is an ensemble member (``tasks // num_members`` tasks per member). After
+uniform random steps, each iteration:
+
+1. collect one real path per task, each with that task's adapted policy (``TaskCyclingPolicy``); their
+   returns are the metric;
+2. fit the members on every stored transition;
+3. ``maml_steps`` times: imagine ``rollouts_per_task`` rollouts per task with the meta-policy on the task's
+   member, adapt each task by one policy-gradient step, imagine the same number with each adapted policy,
+   and take one outer TRPO step on the post-update surrogate through the inner step
+   (:class:`~torchrl_mbrl.objectives.MAMLTRPOLoss`). Advantages: GAE on a linear feature baseline refit on
+   the same rollouts, per task.
+
+    python recipes/mb_mpo/mb_mpo.py env=Pendulum seed=0
+
+Logs ``train/episode_return``, ``imagined/pre_return``, ``imagined/post_return``, ``train/kl``, ``model/*``
+and ``time/model_fit_s``, ``time/imagination_s``, ``time/adaptation_s``, ``time/outer_step_s`` against env
+steps; writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import hydra
+import torch
+from omegaconf import DictConfig
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import InitTracker, TransformedEnv
+from torchrl.objectives.value.functional import generalized_advantage_estimate, reward2go
+
+from torchrl_mbrl.collectors import ImaginedCollector, InitialStateSampler
+from torchrl_mbrl.modules import EnsembleWorldModel, LinearFeatureBaseline, TaskCyclingPolicy, gaussian_actor
+from torchrl_mbrl.objectives import MAMLTRPOLoss
+from torchrl_mbrl.record import EnsembleDynaSettings, Run, RunResults, check_config, exit_on_config_error, setting
+from torchrl_mbrl.seeding import spawn_seeds
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, imagined_env, make_env
+from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class MBMPOSettings(EnsembleDynaSettings):
+    """The keys of ``config.yaml``: their types, ranges and choices (the values are the YAML's); the policy's and
+    TRPO's and the ensemble's are
+    :class:`~torchrl_mbrl.record.EnsembleDynaSettings`."""
+
+    env: str = setting(choices=ENV_NAMES)
+    init_random_steps: int = setting(ge=0)
+    tasks: int = setting(ge=1)
+    maml_steps: int = setting(ge=1)
+    rollouts_per_task: int = setting(ge=1)
+    imagined_horizon: int | None = setting(ge=1)  # None: the env's horizon
+    observation_clip: float | None = setting(gt=0)
+    inner_lr: float = setting(ge=0)
+    first_order: bool = setting()
+    baseline_reg: float = setting(ge=0)
+    backtrack_ratio: float = setting(gt=0, lt=1)
+
+    def relations(self):
+        yield from super().relations()
+        if self.tasks % self.num_members:
+            yield f"tasks={self.tasks}: a multiple of num_members={self.num_members} (each member takes tasks // members tasks)"
+
+
+def task_advantages(batch, baseline: LinearFeatureBaseline, tasks: int, *, gamma: float, lmbda: float, reg: float):
+    """GAE advantages of imagined rollouts whose rows are ``tasks`` contiguous groups, each task's linear
+    feature baseline refit on that task's own discounted returns first (the original sampler's order), all
+    tasks solved at once. Written to ``advantage``; paths end at the horizon with no bootstrap (rllab)."""
+    reward = batch.get(("next", "reward"))  # (N, H, 1)
+    done = batch.get(("next", "done"))
+    returns = reward2go(reward, done, gamma, time_dim=-2)
+    phi = baseline.features(batch.get("observation"), batch.get("step_count"))  # (N, H, F)
+    n, horizon, width = phi.shape
+    grouped = phi.reshape(tasks, -1, width)
+    coefficients = LinearFeatureBaseline.solve(grouped, returns.reshape(tasks, -1, 1), reg)  # (K, F, 1)
+    value = (grouped.double() @ coefficients).float().reshape(n, horizon, 1)
+    next_value = torch.cat([value[:, 1:], torch.zeros_like(value[:, :1])], 1)
+    advantage, _ = generalized_advantage_estimate(gamma, lmbda, value, next_value, reward, done, done, time_dim=-2)
+    batch.set("advantage", advantage.squeeze(-1))
+    return batch
+
+
+def train(cfg: MBMPOSettings) -> RunResults:
+    """One MB-MPO run; ``cfg`` as :func:`configure` leaves it (validated)."""
+    spec = env_spec(cfg.env)
+    run = Run.from_config({**cfg.to_dict(), "frames_per_batch": cfg.tasks * spec.horizon}, algorithm="mb_mpo")
+    env_seed, model_seed, imagination_seed, start_seed = spawn_seeds(cfg.seed, 4)
+    torch.manual_seed(cfg.seed)
+    device = torch.device(cfg.device)
+
+    # the real env; InitTracker marks the episode starts at which the policy moves to the next task
+    env = TransformedEnv(make_env(cfg.env, seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise,
+                                  device=device), InitTracker())
+
+    model = EnsembleWorldModel(
+        spec.observation_dim, spec.action_dim, num_members=cfg.num_members, hidden_sizes=tuple(cfg.hidden_sizes),
+        activation=cfg.activation, propagation="fixed_model",
+    ).to(device)
+    trainer = DynamicsTrainer(
+        model, lr=cfg.model_lr, batch_size=cfg.model_batch_size, epochs=cfg.model_epochs, holdout_ratio=cfg.holdout_ratio,
+        patience=cfg.patience, improvement_threshold=0.0, restore_best=cfg.restore_best, bootstrap=False,
+        logger=run.logger, seed=model_seed,
+    )
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
+
+    actor = gaussian_actor(spec.observation_dim, spec.action_dim, hidden_sizes=tuple(cfg.policy_hidden_sizes),
+                           activation=cfg.policy_activation, init_log_std=cfg.init_log_std).to(device)
+    behaviour = TaskCyclingPolicy(actor)  # task k's adapted parameters for the k-th real path of a batch
+    loss = MAMLTRPOLoss(actor, inner_lr=cfg.inner_lr, first_order=cfg.first_order, backtrack_ratio=cfg.backtrack_ratio,
+                        **cfg.trpo_options())
+    baseline = LinearFeatureBaseline(spec.observation_dim, reg_coeff=cfg.baseline_reg)
+
+    # imagination: rollouts_per_task rows per task, each task on its member for the whole rollout
+    horizon = cfg.imagined_horizon or spec.horizon
+    imagined = imagined_env(model, cfg.env, termination_handling="mask" if spec.early_termination else "ignore",
+                            seed=imagination_seed, device=device)
+    source = ImaginedCollector(
+        imagined, actor, num_rollouts=cfg.tasks * cfg.rollouts_per_task, horizon=horizon,
+        start_sampler=InitialStateSampler(spec, seed=start_seed), clip_actions=False,
+        observation_clip=cfg.observation_clip, seed=imagination_seed,
+    )
+    task_of_row = torch.arange(cfg.tasks, device=device).repeat_interleave(cfg.rollouts_per_task)
+    members = task_of_row // (cfg.tasks // cfg.num_members)  # tasks 0..t-1 on member 0, the next t on member 1, ...
+
+    def advantages(batch):
+        return task_advantages(batch, baseline, cfg.tasks, gamma=cfg.gamma, lmbda=cfg.gae_lambda, reg=cfg.baseline_reg)
+
+    def by_task(batch):
+        return batch.reshape(cfg.tasks, cfg.rollouts_per_task, horizon)
+
+    def meta_phase() -> dict[str, float]:
+        """``maml_steps`` MAML-TRPO steps; leaves the adapted policies of the last step to the collector."""
+        timing = {"time/imagination_s": 0.0, "time/adaptation_s": 0.0, "time/outer_step_s": 0.0}
+        kls, pre_returns, post_returns = [], [], []
+        adapted = None
+        for _ in range(cfg.maml_steps):
+            start = time.perf_counter()
+            pre = advantages(source.rollout(members=members))  # the meta-policy on each task's member
+            timing["time/imagination_s"] += time.perf_counter() - start
+            start = time.perf_counter()
+            adapted = loss.adapt(by_task(pre))  # one policy-gradient step per task
+            timing["time/adaptation_s"] += time.perf_counter() - start
+            start = time.perf_counter()
+            post = advantages(source.rollout(members=members, task_params=adapted))
+            timing["time/imagination_s"] += time.perf_counter() - start
+            start = time.perf_counter()
+            stats = loss.update(by_task(pre), by_task(post))  # the outer step, through the inner one
+            timing["time/outer_step_s"] += time.perf_counter() - start
+            kls.append(float(stats["kl"]))
+            pre_returns.append(float(pre.get(("next", "reward")).sum(-2).mean()))
+            post_returns.append(float(post.get(("next", "reward")).sum(-2).mean()))
+        # the real paths come from the last step's adapted policies, computed before its outer step (the original)
+        behaviour.set_task_params(adapted)
+        return {**timing, "train/kl": sum(kls) / len(kls), "imagined/pre_return": pre_returns[-1],
+                "imagined/post_return": post_returns[-1]}
+
+    collector = Collector(env, run.time_actions(behaviour), frames_per_batch=run.collector_frames, total_frames=-1,
+                          device=device, init_random_frames=run.random_steps)
+    state = {"env": env, "actor": actor, "behaviour": behaviour, "model": model, "trainer": trainer,
+             "buffer": buffer, "imagined": imagined, "source": source}
+    run.restore(state, collector)
+
+    with run:
+        for batch in run.collect(collector):  # random steps, then one path per task with its adapted policy
+            run.record(batch)
+            transitions, rejected = drop_nonfinite(batch)  # one NaN row would poison every refit
+            buffer.extend(transitions)
+            metrics = {"data/rejected_transitions": rejected}
+            if not run.done:  # no meta-training after the last real batch: nothing would use it
+                start = time.perf_counter()
+                fit = trainer.fit(buffer)
+                metrics.update({"time/model_fit_s": time.perf_counter() - start, "model/epochs": fit.epochs,
+                                "model/final_train_loss": fit.train_loss[-1]})
+                metrics.update(meta_phase())
+                log.info("env step %d: model fit %.1f s (%d epochs), %d MAML steps: imagination %.1f s, adaptation "
+                         "%.1f s, outer steps %.1f s; imagined return %.1f before adaptation, %.1f after",
+                         run.env_steps, metrics["time/model_fit_s"], fit.epochs, cfg.maml_steps,
+                         metrics["time/imagination_s"], metrics["time/adaptation_s"], metrics["time/outer_step_s"],
+                         metrics["imagined/pre_return"], metrics["imagined/post_return"])
+            run.log(metrics)
+            run.end_of_batch(state)  # checkpoint when due
+        return run.close(collector, state)
+
+
+def configure(cfg: DictConfig, command_line: list[str] = ()) -> MBMPOSettings:
+    """The composed config, validated: every key's type, range and choices (one message per bad key)."""
+    return check_config(cfg, MBMPOSettings, name="mb_mpo")
+
+
+@hydra.main(config_path=".", config_name="config", version_base=None)
+def main(cfg: DictConfig) -> None:
+    with exit_on_config_error():  # bad settings: one line per key, exit status 2
+        train(configure(cfg))
+
+
+if __name__ == "__main__":
+    main()

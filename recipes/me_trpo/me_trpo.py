@@ -1,0 +1,199 @@
+"""ME-TRPO on the MBBL suite: TRPO on rollouts imagined by a deterministic model ensemble.
+
+Model-Ensemble Trust-Region Policy Optimization, Kurutach et al. 2018, https://arxiv.org/abs/1802.10592, as
+mbbl-metrpo ran it for the benchmark. After uniform random paths, each outer iteration:
+
+1. fit the 5 members on every real transition (MSE on whitened deltas, validated every 5 epochs, stopped
+   after 20 epochs without improvement, the last weights kept);
+2. reset the policy's log-std;
+3. ``trpo_iterations`` TRPO steps, each on a fresh batch of imagined rollouts (the env's horizon, the true
+   initial distribution, one random member per step for the whole batch, actions clipped for the model),
+   with rllab's linear feature baseline and GAE;
+4. collect ``onpolicy_paths`` real paths with the stochastic policy; their returns are the metric.
+
+    python recipes/me_trpo/me_trpo.py env=Pendulum seed=0
+
+Logs ``train/episode_return`` (real paths), ``imagined/return``, ``train/kl``, ``model/*`` and
+``time/model_fit_s``, ``time/imagination_s``, ``time/policy_update_s`` against env steps; writes
+``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps (``resume=true`` continues).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.objectives import ValueEstimators
+
+from torchrl_mbrl.collectors import MEMBER_MODES, ImaginedCollector, InitialStateSampler
+from torchrl_mbrl.modules import EnsembleWorldModel, LinearFeatureBaseline, gaussian_actor, reset_log_std
+from torchrl_mbrl.objectives import TRPOLoss
+from torchrl_mbrl.record import (
+    EnsembleDynaSettings, Run, RunResults, apply_env_overrides, check_config, command_line_keys, exit_on_config_error, setting,
+)
+from torchrl_mbrl.seeding import spawn_seeds
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, imagined_env, make_env
+from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
+
+HERE = Path(__file__).resolve().parent
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class METRPOSettings(EnsembleDynaSettings):
+    """The keys of ``config.yaml``: their types, ranges and choices (the values are the YAML's); the policy's and
+    TRPO's and the ensemble's are
+    :class:`~torchrl_mbrl.record.EnsembleDynaSettings`."""
+
+    env: str = setting(choices=ENV_NAMES)
+    random_paths: int = setting(ge=0)
+    onpolicy_paths: int = setting(ge=1)
+    eval_every: int = setting(ge=1)
+    max_holdout: int = setting(ge=0)
+    reset_log_std: bool = setting()
+    trpo_iterations: int = setting(ge=1)
+    imagined_horizon: int | None = setting(ge=1)  # None: the env's horizon
+    imagined_steps: int = setting(ge=1)
+    parallel_rollouts: int = setting(ge=1)
+    member_mode: str = setting(choices=MEMBER_MODES)
+    observation_clip: float | None = setting(gt=0)
+    accept_ratio: float = setting(ge=0)
+    baseline_reg: float = setting(ge=0)
+
+    def relations(self):
+        yield from super().relations()
+        horizon = self.imagined_horizon or (env_spec(self.env).horizon if self.env in ENV_NAMES else None)
+        if horizon is not None and self.imagined_steps < horizon:
+            yield f"imagined_steps={self.imagined_steps}: at least one rollout of the horizon ({horizon} for {self.env})"
+
+
+def imagined_rollouts(imagined_steps: int, parallel_rollouts: int, horizon: int) -> int:
+    """The rollouts per TRPO step as the original's vectorised sampler made them: rounds of
+    ``min(parallel_rollouts, imagined_steps // horizon)`` rollouts until ``imagined_steps`` steps are done.
+
+    Examples:
+        >>> imagined_rollouts(50000, 100, 200), imagined_rollouts(50000, 100, 1000), imagined_rollouts(25000, 100, 50)
+        (300, 50, 500)
+    """
+    width = max(1, min(parallel_rollouts, imagined_steps // horizon))
+    return width * math.ceil(imagined_steps / (width * horizon))
+
+
+def train(cfg: METRPOSettings) -> RunResults:
+    """One ME-TRPO run; ``cfg`` as :func:`configure` leaves it (env overrides merged, validated)."""
+    horizon = env_spec(cfg.env).horizon
+    run = Run.from_config(
+        {**cfg.to_dict(), "frames_per_batch": cfg.onpolicy_paths * horizon, "init_random_steps": cfg.random_paths * horizon},
+        algorithm="me_trpo",
+    )
+    env_seed, model_seed, imagination_seed, start_seed = spawn_seeds(cfg.seed, 4)
+    torch.manual_seed(cfg.seed)
+    device = torch.device(cfg.device)
+
+    env = make_env(cfg.env, seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
+    spec = env_spec(cfg.env)
+
+    # the ensemble, refit on every real transition after each real batch
+    model = EnsembleWorldModel(
+        spec.observation_dim, spec.action_dim, num_members=cfg.num_members, hidden_sizes=tuple(cfg.hidden_sizes),
+        activation=cfg.activation, propagation="random_model",
+    ).to(device)
+    trainer = DynamicsTrainer(
+        model, lr=cfg.model_lr, batch_size=cfg.model_batch_size, epochs=cfg.model_epochs,
+        holdout_ratio=cfg.holdout_ratio, max_holdout=cfg.max_holdout, patience=cfg.patience, improvement_threshold=0.0,
+        eval_every=cfg.eval_every, restore_best=cfg.restore_best, bootstrap=False, reset_optimizer=True,
+        logger=run.logger, seed=model_seed,
+    )
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
+
+    # the policy, its baseline and TRPO; GAE reads the baseline's values of the imagined steps
+    actor = gaussian_actor(spec.observation_dim, spec.action_dim, hidden_sizes=tuple(cfg.policy_hidden_sizes),
+                           activation=cfg.policy_activation, init_log_std=cfg.init_log_std).to(device)
+    baseline = LinearFeatureBaseline(spec.observation_dim, reg_coeff=cfg.baseline_reg).to(device)
+    loss = TRPOLoss(actor, baseline, accept_ratio=cfg.accept_ratio, **cfg.trpo_options())
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
+
+    # imagination: the env's reward, no termination, starts from the true initial distribution
+    imagined = imagined_env(model, cfg.env, termination_handling="ignore", seed=imagination_seed, device=device)
+    imagined_horizon = cfg.imagined_horizon or horizon
+    source = ImaginedCollector(
+        imagined, actor, num_rollouts=imagined_rollouts(cfg.imagined_steps, cfg.parallel_rollouts, imagined_horizon),
+        horizon=imagined_horizon, start_sampler=InitialStateSampler(spec, seed=start_seed), member_mode=cfg.member_mode,
+        observation_clip=cfg.observation_clip, seed=imagination_seed,
+    )
+
+    def policy_phase() -> dict[str, float]:
+        """``trpo_iterations`` TRPO steps, each on a fresh imagined batch."""
+        kls, returns, imagination_s, update_s = [], [], 0.0, 0.0
+        for _ in range(cfg.trpo_iterations):
+            start = time.perf_counter()
+            batch = source.rollout()
+            imagination_s += time.perf_counter() - start
+            start = time.perf_counter()
+            batch.set(("next", "terminated"), batch.get(("next", "done")).clone())  # rllab: no bootstrap at path ends
+            with torch.no_grad():
+                loss.value_estimator(batch)  # GAE on the baseline fitted to the previous batch
+            stats = loss.update_actor(batch)
+            baseline.fit(batch)  # on GAE's targets (advantage + baseline), as the original's sampler did
+            update_s += time.perf_counter() - start
+            kls.append(float(stats["kl"]))
+            returns.append(float(batch.get(("next", "reward")).sum(-2).mean()))
+        return {"train/kl": sum(kls) / len(kls), "imagined/return": returns[-1],
+                "time/imagination_s": imagination_s, "time/policy_update_s": update_s,
+                "imagined/steps_per_s": cfg.trpo_iterations * source.frames_per_batch / max(imagination_s, 1e-9)}
+
+    collector = Collector(env, run.time_actions(actor), frames_per_batch=run.collector_frames, total_frames=-1,
+                          device=device, init_random_frames=run.random_steps)
+    state = {"env": env, "actor": actor, "baseline": baseline, "model": model, "trainer": trainer, "buffer": buffer,
+             "imagined": imagined, "source": source}
+    run.restore(state, collector)
+
+    with run:
+        for batch in run.collect(collector):  # random paths, then on-policy paths after each policy phase
+            run.record(batch)
+            transitions, rejected = drop_nonfinite(batch)  # one NaN row would poison every refit
+            buffer.extend(transitions)
+            metrics = {"data/rejected_transitions": rejected}
+            if not run.done:  # no policy phase after the last real batch: nothing would use it
+                start = time.perf_counter()
+                fit = trainer.fit(buffer)
+                metrics.update({"time/model_fit_s": time.perf_counter() - start, "model/epochs": fit.epochs,
+                                "model/final_train_loss": fit.train_loss[-1]})
+                if fit.val_mse:  # the last validation, mean over members
+                    metrics["model/val_mse"] = sum(fit.val_mse[-1]) / len(fit.val_mse[-1])
+                if cfg.reset_log_std:
+                    reset_log_std(actor, cfg.init_log_std)
+                metrics.update(policy_phase())
+                collector.update_policy_weights_()
+                log.info("env step %d: model fit %.1f s (%d epochs), %d TRPO steps: imagination %.1f s, updates %.1f s, "
+                         "imagined return %.1f", run.env_steps, metrics["time/model_fit_s"], fit.epochs,
+                         cfg.trpo_iterations, metrics["time/imagination_s"], metrics["time/policy_update_s"],
+                         metrics["imagined/return"])
+            run.log(metrics)
+            run.end_of_batch(state)  # checkpoint when due
+        return run.close(collector, state)
+
+
+def configure(cfg: DictConfig, command_line: list[str] = ()) -> METRPOSettings:
+    """The config with its ``env_overrides.yaml`` entry for ``cfg.env`` merged in, except the keys the command
+    line set; validated (every key's type, range and choices, one message per bad key)."""
+    cfg = apply_env_overrides(cfg, HERE / "env_overrides.yaml", explicit=command_line_keys(command_line))
+    return check_config(cfg, METRPOSettings, name="me_trpo")
+
+
+@hydra.main(config_path=".", config_name="config", version_base=None)
+def main(cfg: DictConfig) -> None:
+    with exit_on_config_error():  # bad settings: one line per key, exit status 2
+        train(configure(cfg, HydraConfig.get().overrides.task))
+
+
+if __name__ == "__main__":
+    main()

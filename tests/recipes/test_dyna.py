@@ -1,0 +1,105 @@
+"""The Dyna recipes (ME-TRPO, SLBO): smoke runs, the original's loop structure, exact resume, and learning."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from torchrl_mbrl.bench.config import find_recipes
+from torchrl_mbrl.collectors import ImaginedCollector
+from torchrl_mbrl.record import RunResults
+from torchrl_mbrl.trainers import DynamicsTrainer
+
+TINY = {
+    "me_trpo": ["total_steps=600", "random_paths=1", "onpolicy_paths=1", "num_members=2", "hidden_sizes=[16]",
+                "model_epochs=5", "imagined_steps=400", "trpo_iterations=2", "policy_hidden_sizes=[8]"],
+    "slbo": ["total_steps=400", "stage_steps=200", "hidden_sizes=[16]", "inner_rounds=2", "model_steps=3",
+             "trpo_updates=2", "imagined_steps=200", "eval_steps=200", "value_epochs=1", "policy_hidden_sizes=[8]"],
+    "mb_mpo": ["total_steps=600", "init_random_steps=200", "tasks=2", "num_members=2", "hidden_sizes=[16]",
+               "model_epochs=3", "rollouts_per_task=2", "maml_steps=2", "imagined_horizon=20", "policy_hidden_sizes=[8]"],
+}
+# (total steps, the step at which the killed run dies): each after a checkpoint, so the resume starts mid-run
+RESUME = {"me_trpo": (800, 600), "slbo": (800, 600), "mb_mpo": (1000, 1000)}
+
+
+@pytest.mark.parametrize("algo", sorted(TINY))
+def test_smoke(run_recipe, tmp_path, algo):
+    result = run_recipe(algo, "env=Pendulum", "logger=csv", *TINY[algo])
+    steps = int(TINY[algo][0].split("=")[1])
+    assert result.status == "finished" and result.env_steps == steps
+    assert result.episode_steps == list(range(200, steps + 1, 200))
+    saved = RunResults.load(tmp_path / algo / "results.json")
+    assert saved.algorithm == algo and (tmp_path / algo / "checkpoint.pt").exists()
+    scalars = tmp_path / algo / "logs" / "scalars"
+    phases = ("time/adaptation_s", "time/outer_step_s", "imagined/post_return") if algo == "mb_mpo" else \
+        ("time/policy_update_s", "imagined/return")
+    for name in ("train/kl", "time/model_fit_s", "time/imagination_s", *phases):
+        assert (scalars / f"{name}.csv").exists(), name
+    if algo == "slbo":  # the metric: the sampled policy on the real env after each stage
+        assert saved.metric_stream == "eval" and saved.eval_steps == [200, 400]
+    else:
+        assert saved.metric_stream == "train"
+
+
+def test_me_trpo_runs_the_originals_loop(run_recipe, monkeypatch):
+    """Random paths, then per real batch: one fit, a log-std reset, trpo_iterations TRPO steps on imagined
+    batches of the original's size, and none after the last batch."""
+    recipe = find_recipes()["me_trpo"].module()
+    calls = []
+    rollout, fit, reset = ImaginedCollector.rollout, DynamicsTrainer.fit, recipe.reset_log_std
+    monkeypatch.setattr(ImaginedCollector, "rollout", lambda self, **kw: calls.append(("rollout", self.frames_per_batch)) or rollout(self, **kw))
+    monkeypatch.setattr(DynamicsTrainer, "fit", lambda self, data, **kw: calls.append(("fit", len(data))) or fit(self, data, **kw))
+    monkeypatch.setattr(recipe, "reset_log_std", lambda actor, value: calls.append(("reset", value)) or reset(actor, value))
+    run_recipe("me_trpo", "env=Pendulum", "logger=none", *TINY["me_trpo"], "total_steps=800", "imagined_steps=500")
+    # 500 steps of H=200: rounds of 2 parallel rollouts until 500 are done, 2 rounds: 800 steps
+    per_phase = [("reset", 0.0), ("rollout", 800), ("rollout", 800)]
+    assert calls == [("fit", 200), *per_phase, ("fit", 400), *per_phase, ("fit", 600), *per_phase]
+
+
+@pytest.mark.parametrize("algo", sorted(TINY))
+def test_resume_continues_exactly(run_recipe, tmp_path, monkeypatch, die_after, one_thread, algo):
+    total, dies = RESUME[algo]
+    common = ["env=Pendulum", "logger=csv", "checkpoint_every=400", *TINY[algo][1:], f"total_steps={total}"]
+    straight = run_recipe(algo, *common, run_dir=tmp_path / "straight")
+    with monkeypatch.context() as patch:
+        die_after(patch, dies)  # after a checkpoint: the steps since are lost and redone
+        with pytest.raises(KeyboardInterrupt):
+            run_recipe(algo, *common, run_dir=tmp_path / "killed")
+    resumed = run_recipe(algo, *common, "resume=true", run_dir=tmp_path / "killed")
+    assert resumed.episode_returns == straight.episode_returns  # same actions, same env draws
+    assert resumed.eval_returns == straight.eval_returns
+    a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)["objects"]
+    b = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)["objects"]
+    for name in ("actor", "model"):
+        assert all(torch.equal(a[name][k], b[name][k]) for k in a[name]), name
+    assert RunResults.load(tmp_path / "killed" / "results.json").status == "finished"
+
+
+def test_me_trpo_learns_pendulum(run_recipe, one_thread):
+    """Random play scores about -220 on Pendulum (paper: ME-TRPO 177.3 at 200k steps). Cut down for the CPU: a
+    5 x 200x200 ensemble, 10k imagined steps per TRPO step, 1000 random + 5 x 1000 on-policy steps. Seeds 0-2
+    reached medians of the last 5 episodes of 190.7, 172.1 and 181.6 (about 70 s each at
+    1 thread); the bar is 100."""
+    result = run_recipe("me_trpo", "env=Pendulum", "logger=none", "hidden_sizes=[200,200]",
+                     "imagined_steps=10000", "random_paths=5", "onpolicy_paths=5", "total_steps=6000")
+    assert np.median(result.episode_returns[-5:]) >= 100, result.episode_returns
+
+
+def test_slbo_learns_pendulum(run_recipe, one_thread):
+    """Random play scores about -220 on Pendulum (paper: SLBO 173.5 at 200k steps). Cut down for the CPU: 3
+    stages of 2000 real steps, each 5 x (100 model steps + 10 TRPO updates on 4000 imagined steps). Seeds 0-2
+    reached medians of the last 5 evaluation episodes of 136.8, 150.8 and 180.8 (about 75 s each at
+    1 thread); the bar is 100."""
+    result = run_recipe("slbo", "env=Pendulum", "logger=none", "stage_steps=2000", "total_steps=6000",
+                     "inner_rounds=5", "trpo_updates=10", "eval_steps=1000")
+    assert np.median(result.eval_returns[-5:]) >= 100, result.eval_returns
+
+
+def test_mb_mpo_learns_pendulum(run_recipe, one_thread):
+    """Random play scores about -220 on Pendulum (paper: MB-MPO 171.2 at 200k steps). Cut down for the CPU: 5
+    tasks on 5 x 200x200 members, 10 rollouts per task, 10 MAML steps per iteration, 1000 random + 5 x 1000 real
+    steps. Seeds 0-2 reached medians of the last 5 episodes of 191.5, 170.5 and 182.1 (about 2 minutes each at
+    1 thread); the bar is 100."""
+    result = run_recipe("mb_mpo", "env=Pendulum", "logger=none", "tasks=5", "rollouts_per_task=10", "maml_steps=10",
+                        "hidden_sizes=[200,200]", "total_steps=6000", "init_random_steps=1000")
+    assert np.median(result.episode_returns[-5:]) >= 100, result.episode_returns

@@ -1,0 +1,8 @@
+"""Data sources beside TorchRL's collectors: on-policy rollouts in imagination."""
+from __future__ import annotations
+
+from torchrl_mbrl.collectors.imagined import (
+    MEMBER_MODES, BufferStartSampler, ImaginedCollector, InitialStateSampler, MemberMode,
+)
+
+__all__ = ["MEMBER_MODES", "BufferStartSampler", "ImaginedCollector", "InitialStateSampler", "MemberMode"]
