@@ -14,7 +14,6 @@ so TorchRL's value estimators (``GAE``) and :class:`~torchrl_mbrl.objectives.TRP
 from __future__ import annotations
 
 import contextlib
-import math
 from collections.abc import Callable, Iterator
 from typing import Literal, get_args
 
@@ -23,14 +22,14 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential
 from tensordict.utils import NestedKey
-from torchrl.data import Bounded, ReplayBuffer
 from torch.func import functional_call, vmap
+from torchrl.data import Bounded, ReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import IndependentNormal
 
 from torchrl_mbrl.envs.definition import EnvDefinition, require_definition
 from torchrl_mbrl.envs.imagined import ImaginedEnv, _plain_positional
-from torchrl_mbrl.modules.actors import gaussian_network
+from torchrl_mbrl.modules.actors import gaussian_log_prob, gaussian_network
 
 __all__ = ["MEMBER_MODES", "BufferStartSampler", "ImaginedCollector", "InitialStateSampler", "MemberMode"]
 
@@ -38,7 +37,6 @@ MemberMode = Literal["shared_per_step", "per_step", "per_rollout", "model"]
 MEMBER_MODES: tuple[str, ...] = get_args(MemberMode)
 
 StartSampler = Callable[..., torch.Tensor]
-_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 
 class InitialStateSampler:
@@ -189,8 +187,8 @@ class ImaginedCollector:
                 outputs = dict(zip(out_keys, outputs if isinstance(outputs, tuple) else (outputs,)))
                 loc, scale = outputs[by_name["loc"]], outputs[by_name["scale"]]
                 noise = torch.randn_like(loc)
-                log_prob = (-0.5 * noise.square() - scale.log() - _HALF_LOG_2PI).sum(-1)
-                return loc + scale * noise, log_prob, outputs
+                action = loc + scale * noise
+                return action, gaussian_log_prob(action, loc, scale), outputs
 
             return act_normal
 
@@ -216,8 +214,8 @@ class ImaginedCollector:
             loc, scale = vmap(lambda p, o: functional_call(network, p, (o,)))(params, grouped)
             loc, scale = loc.reshape(*obs.shape[:-1], -1), scale.reshape(*obs.shape[:-1], -1)
             noise = torch.randn_like(loc)
-            log_prob = (-0.5 * noise.square() - scale.log() - _HALF_LOG_2PI).sum(-1)
-            return loc + scale * noise, log_prob, {"loc": loc, "scale": scale}
+            action = loc + scale * noise
+            return action, gaussian_log_prob(action, loc, scale), {"loc": loc, "scale": scale}
 
         return act
 

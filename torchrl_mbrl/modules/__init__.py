@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from torchrl_mbrl.modules.baseline import LinearFeatureBaseline
 from torchrl_mbrl.modules.actors import (
-    deterministic_actor, gaussian_actor, gaussian_network, q_network, reset_log_std, value_network,
+    deterministic_actor, gaussian_actor, gaussian_log_prob, gaussian_network, q_network, reset_log_std, value_network,
 )
 from torchrl_mbrl.modules.exploration import OrnsteinUhlenbeckNoise
 from torchrl_mbrl.modules.ensemble import ACTIVATIONS, EnsembleLinear, EnsembleMLP
@@ -25,6 +25,7 @@ __all__ = [
     "TaskCyclingPolicy",
     "deterministic_actor",
     "gaussian_actor",
+    "gaussian_log_prob",
     "gaussian_network",
     "q_network",
     "reset_log_std",

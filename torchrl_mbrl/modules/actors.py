@@ -1,6 +1,7 @@
 """Policy and value networks of the model-free baselines and the Dyna recipes, as TorchRL modules."""
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -12,7 +13,7 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNorm
 
 from torchrl_mbrl.modules.activations import activation_class
 
-__all__ = ["deterministic_actor", "gaussian_actor", "gaussian_network", "q_network", "reset_log_std", "value_network"]
+__all__ = ["deterministic_actor", "gaussian_actor", "gaussian_log_prob", "gaussian_network", "q_network", "reset_log_std", "value_network"]
 
 
 def gaussian_actor(
@@ -62,6 +63,15 @@ def gaussian_actor(
     return ProbabilisticActor(
         module, in_keys=["loc", "scale"], out_keys=[action_key], distribution_class=IndependentNormal, return_log_prob=True
     )
+
+
+_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+
+
+def gaussian_log_prob(value: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """``log N(value; loc, scale)`` summed over the last dimension: ``IndependentNormal.log_prob`` as plain tensor
+    ops, for the functional and vmapped paths (MB-MPO's adaptation, tensor-level imagined rollouts)."""
+    return (-0.5 * ((value - loc) / scale).square() - scale.log() - _HALF_LOG_2PI).sum(-1)
 
 
 def gaussian_network(actor: ProbabilisticActor, observation_key: NestedKey = "observation") -> torch.nn.Module:

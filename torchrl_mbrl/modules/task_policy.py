@@ -1,8 +1,6 @@
 """A policy that plays one task's adapted parameters per episode (MB-MPO's real-data collection)."""
 from __future__ import annotations
 
-import math
-
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -11,12 +9,9 @@ from torch.func import functional_call
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import ProbabilisticActor
 
-from torchrl_mbrl.modules.actors import gaussian_network
+from torchrl_mbrl.modules.actors import gaussian_log_prob, gaussian_network
 
 __all__ = ["TaskCyclingPolicy"]
-
-_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
-
 
 class TaskCyclingPolicy(TensorDictModuleBase):
     """Acts with task k's parameters for a whole episode and moves to task k+1 at the next episode start, so
@@ -70,7 +65,7 @@ class TaskCyclingPolicy(TensorDictModuleBase):
                 loc, scale = functional_call(self.network, params, (obs,))
             explore = exploration_type() in (ExplorationType.RANDOM, None)
             action = loc + scale * torch.randn_like(loc) if explore else loc
-            log_prob = (-0.5 * ((action - loc) / scale).square() - scale.log() - _HALF_LOG_2PI).sum(-1)
+            log_prob = gaussian_log_prob(action, loc, scale)
         tensordict.update({self.out_keys[0]: action, "loc": loc, "scale": scale, "action_log_prob": log_prob})
         return tensordict
 

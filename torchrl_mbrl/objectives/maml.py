@@ -13,7 +13,6 @@ each, not a loop over tasks.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -23,13 +22,10 @@ from tensordict.utils import NestedKey
 from torch.func import functional_call, grad, vmap
 from torchrl.objectives import LossModule
 
-from torchrl_mbrl.modules.actors import gaussian_network
+from torchrl_mbrl.modules.actors import gaussian_log_prob, gaussian_network
 from torchrl_mbrl.objectives.natural_gradient import check_step_settings, natural_gradient_step
 
 __all__ = ["MAMLTRPOLoss"]
-
-_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
-
 
 class MAMLTRPOLoss(LossModule):
     """The MAML-TRPO meta-objective over tasks, as a TorchRL loss module.
@@ -119,7 +115,7 @@ class MAMLTRPOLoss(LossModule):
 
     def log_prob(self, params: dict[str, torch.Tensor], observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         loc, scale = self.distribution(params, observation)
-        return (-0.5 * ((action - loc) / scale).square() - scale.log() - _HALF_LOG_2PI).sum(-1)
+        return gaussian_log_prob(action, loc, scale)
 
     def _task_tensors(self, batch: TensorDictBase, *keys) -> list[torch.Tensor]:
         """The entries of a ``[K, ...]`` batch flattened to ``(K, M, ...)``, advantages standardised per task."""
@@ -160,7 +156,7 @@ class MAMLTRPOLoss(LossModule):
         keys = self.tensor_keys
         obs, act, old_loc, old_scale, adv = self._task_tensors(
             post, keys.observation, keys.action, keys.loc, keys.scale, keys.advantage)
-        old_log_prob = (-0.5 * ((act - old_loc) / old_scale).square() - old_scale.log() - _HALF_LOG_2PI).sum(-1)
+        old_log_prob = gaussian_log_prob(act, old_loc, old_scale)
 
         def post_distribution():
             adapted = self._adapted(self.meta_parameters(), pre)
@@ -168,8 +164,7 @@ class MAMLTRPOLoss(LossModule):
 
         def surrogate():
             loc, scale = post_distribution()
-            log_prob = (-0.5 * ((act - loc) / scale).square() - scale.log() - _HALF_LOG_2PI).sum(-1)
-            return (torch.exp(log_prob - old_log_prob) * adv).mean()
+            return (torch.exp(gaussian_log_prob(act, loc, scale) - old_log_prob) * adv).mean()
 
         def kl():  # KL(old adapted || new adapted), diagonal Gaussians, mean over every sample of every task
             loc, scale = post_distribution()
