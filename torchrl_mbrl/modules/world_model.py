@@ -318,10 +318,11 @@ class EnsembleWorldModel(TensorDictModuleBase):
     def _grouped(self, x: torch.Tensor, members: torch.Tensor, generator) -> torch.Tensor:
         """Run each row through its own member: rows sorted by member into a padded ``(E, m, d)`` block over
         the E members that have rows, one batched forward, then scattered back. Balanced assignments need no
-        padding; one member for every row (ME-TRPO's draw per step) runs that member alone."""
+        padding; one member expanded over every row (ME-TRPO's draw per step) runs that member alone."""
         n = x.shape[0]
-        # one member for the whole batch (an expanded index, or equal indices): that member alone, on views
-        if n and (members.stride(0) == 0 or bool((members == members[0]).all())):
+        # one member expanded over the whole batch (ME-TRPO's draw per step): that member alone, on weight views;
+        # no scan of the indices, so per-row assignments (the planners' hot path) pay nothing for it
+        if n > 1 and members.stride(0) == 0:
             member = int(members[0])
             if member not in self.elites.tolist():
                 raise ValueError(f"member indices must be elites {self.elites.tolist()}, got {[member]}")

@@ -12,7 +12,7 @@ from collections.abc import Callable, Sequence
 import torch
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-__all__ = ["check_step_settings", "conjugate_gradient", "natural_gradient_step"]
+__all__ = ["check_step_settings", "conjugate_gradient", "fisher_vector_product", "natural_gradient_step"]
 
 
 def conjugate_gradient(
@@ -44,6 +44,15 @@ def conjugate_gradient(
 def _flat_grad(output: torch.Tensor, params: Sequence[torch.Tensor], **kwargs) -> torch.Tensor:
     grads = torch.autograd.grad(output, params, allow_unused=True, **kwargs)
     return torch.cat([(torch.zeros_like(p) if g is None else g).reshape(-1) for p, g in zip(params, grads)])
+
+
+def fisher_vector_product(
+    params: Sequence[torch.Tensor], kl: Callable[[], torch.Tensor], vector: torch.Tensor, *, damping: float = 0.0
+) -> torch.Tensor:
+    """``(F + damping I) v``, ``F`` the Hessian of ``kl()`` in ``params`` (the Fisher, where ``kl`` is the mean KL
+    to the policy at its current parameters), by double backward."""
+    kl_grad = _flat_grad(kl(), params, create_graph=True)
+    return _flat_grad(kl_grad @ vector, params) + damping * vector
 
 
 def check_step_settings(max_kl: float, damping: float, cg_iters: int, max_backtracks: int, backtrack_ratio: float,
@@ -111,12 +120,11 @@ def natural_gradient_step(
         return stats
     before = before.detach()
 
-    def fisher_vector_product(vector: torch.Tensor) -> torch.Tensor:
-        kl_grad = _flat_grad(kl(), params, create_graph=True)
-        return _flat_grad(kl_grad @ vector, params) + damping * vector
+    def fvp(vector: torch.Tensor) -> torch.Tensor:
+        return fisher_vector_product(params, kl, vector, damping=damping)
 
-    direction = conjugate_gradient(fisher_vector_product, grad, iters=cg_iters)
-    curvature = direction @ fisher_vector_product(direction)
+    direction = conjugate_gradient(fvp, grad, iters=cg_iters)
+    curvature = direction @ fvp(direction)
     step = torch.sqrt(2 * max_kl / curvature.clamp_min(1e-12)) * direction
     expected = (grad @ step).detach()
     stats["expected_improvement"] = expected

@@ -10,7 +10,9 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator
 
-from torchrl_mbrl.objectives.natural_gradient import check_step_settings, conjugate_gradient, natural_gradient_step
+from torchrl_mbrl.objectives.natural_gradient import (
+    check_step_settings, conjugate_gradient, fisher_vector_product, natural_gradient_step,
+)
 
 __all__ = ["TRPOLoss", "conjugate_gradient"]
 
@@ -167,10 +169,7 @@ class TRPOLoss(LossModule):
     def fisher_vector_product(self, tensordict: TensorDictBase, old_dist, vector: torch.Tensor) -> torch.Tensor:
         """``(F + damping I) v`` with ``F`` the Hessian of the mean KL at ``pi = pi_old`` (the Fisher)."""
         params = [p for p in self.actor_network.parameters() if p.requires_grad]
-        grads = torch.autograd.grad(self.mean_kl(tensordict, old_dist), params, create_graph=True)
-        flat = torch.cat([g.reshape(-1) for g in grads])
-        hvp = torch.autograd.grad(flat @ vector, params)
-        return torch.cat([h.reshape(-1) for h in hvp]) + self.damping * vector
+        return fisher_vector_product(params, lambda: self.mean_kl(tensordict, old_dist), vector, damping=self.damping)
 
     # ---- the update ---------------------------------------------------------------------------------------
     def update_actor(self, tensordict: TensorDictBase) -> TensorDict:
