@@ -22,25 +22,19 @@ import torch
 from omegaconf import DictConfig
 from torchrl.collectors import Collector
 from torchrl.envs import ClipTransform, TransformedEnv
-from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
 from torchrl_mbrl.modules import RunningMoments, gaussian_actor, value_network
-from torchrl_mbrl.record import OnPolicySettings, Run, RunResults, check_config, exit_on_config_error, setting
+from torchrl_mbrl.record import ClipPPOSettings, Run, RunResults, check_config, exit_on_config_error, setting
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
+from torchrl_mbrl.trainers import PPOTrainer
 
 
 @dataclass
-class PPOSettings(OnPolicySettings):
+class PPOSettings(ClipPPOSettings):
     """The keys of ``config.yaml``: their types and ranges (the values are the YAML's); the shared ones are
-    :class:`~torchrl_mbrl.record.OnPolicySettings`."""
+    :class:`~torchrl_mbrl.record.ClipPPOSettings`."""
 
     env: str = setting(choices=ENV_NAMES)
-    clip_epsilon: float = setting(gt=0)
-    lr: float = setting(gt=0)
-    lr_decay_steps: int | None = setting(ge=1)
-    epochs: int = setting(ge=1)
-    num_minibatches: int = setting(ge=1)
-    max_grad_norm: float | None = setting(gt=0)
 
 
 def train(cfg: PPOSettings) -> RunResults:
@@ -58,52 +52,21 @@ def train(cfg: PPOSettings) -> RunResults:
                  whitener=moments if cfg.observation_norm else None)
     actor = gaussian_actor(spec.observation_dim, spec.action_dim, init_log_std=cfg.init_log_std, **sizes).to(device)
     critic = value_network(spec.observation_dim, **sizes).to(device)
-
-    # loss, and one Adam each for the policy (decaying lr) and the value net (MBBL's betas)
-    loss = ClipPPOLoss(
-        actor, critic, clip_epsilon=cfg.clip_epsilon, entropy_bonus=cfg.entropy_coeff > 0,
-        entropy_coeff=cfg.entropy_coeff, loss_critic_type="l2", normalize_advantage=True,
-    )
-    loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
-    optim_actor = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=cfg.lr)
-    optim_critic = torch.optim.Adam(loss.critic_network_params.values(True, True), lr=cfg.value_lr, betas=(0.5, 0.99),
-                                    eps=1e-4)
-
-    def update(batch, steps_so_far: int) -> dict[str, torch.Tensor]:
-        lr = cfg.lr * max(1.0 - steps_so_far / cfg.lr_decay_steps, 0.0) if cfg.lr_decay_steps else cfg.lr
-        for group in optim_actor.param_groups:
-            group["lr"] = lr
-        if not cfg.bootstrap_truncated:  # MBBL: no value bootstrap at any episode end, time limits included
-            batch.set(("next", "terminated"), batch.get(("next", "done")).clone())
-        with torch.no_grad():
-            loss.value_estimator(batch)
-        flat = batch.reshape(-1)
-        for epoch in range(max(cfg.epochs, cfg.value_epochs)):
-            for idx in torch.randperm(flat.numel(), device=device).chunk(cfg.num_minibatches):
-                out = loss(flat[idx])
-                (out["loss_objective"] + out["loss_critic"] + out.get("loss_entropy", 0.0)).backward()
-                if cfg.max_grad_norm is not None:
-                    torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.max_grad_norm)
-                for optim, epochs in ((optim_actor, cfg.epochs), (optim_critic, cfg.value_epochs)):
-                    if epoch < epochs:  # the policy's epochs end first; the value net goes on
-                        optim.step()
-                    optim.zero_grad()
-        return {"train/loss_objective": out["loss_objective"], "train/loss_critic": out["loss_critic"], "train/lr": lr}
+    # ClipPPOLoss and GAE, one Adam each for the policy (decaying lr) and the value net (MBBL's betas)
+    ppo = PPOTrainer(actor, critic, **cfg.ppo_options())
 
     collector = Collector(env, run.time_actions(actor), frames_per_batch=run.collector_frames, total_frames=-1, device=device)
-    state = {"actor": actor, "critic": critic, "optim_actor": optim_actor, "optim_critic": optim_critic,
-             "moments": moments, "env": env}
+    state = {"actor": actor, "critic": critic, "ppo": ppo, "moments": moments, "env": env}
     run.restore(state, collector)
 
     with run:
         for batch in run.collect(collector):  # collect one on-policy batch
             run.record(batch)
             start = time.perf_counter()
-            metrics = update(batch, run.env_steps)  # GAE, then clipped-surrogate and value epochs over minibatches
+            metrics = ppo.update(batch, run.env_steps)  # GAE, then clipped-surrogate and value epochs over minibatches
             moments.update_from(batch)  # the next batch is whitened with every observation so far
             collector.update_policy_weights_()
-            n_updates = max(cfg.epochs, cfg.value_epochs) * cfg.num_minibatches
-            run.log({**metrics, "time/updates_per_s": n_updates / (time.perf_counter() - start)})
+            run.log({**metrics, "time/updates_per_s": ppo.updates_per_batch / (time.perf_counter() - start)})
             run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)
 

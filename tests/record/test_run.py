@@ -164,6 +164,30 @@ def test_the_random_phase_and_the_budget_are_exact_whatever_the_batch(tmp_path):
         next(iter(run.collect(Collector(make_env("Pendulum", seed=0), policy, frames_per_batch=400, total_frames=-1))))
 
 
+def test_a_recipe_schedule_of_its_own_cuts_the_batches(tmp_path):
+    """``collect(batch_end=)``: phases of different batch sizes (MB-MF), and a schedule that goes nowhere is named."""
+    from tensordict.nn import TensorDictModule
+    from torchrl.collectors import Collector
+
+    from torchrl_mbrl.suite import make_env
+
+    config = {"env": "Pendulum", "seed": 0, "total_steps": 900, "run_dir": str(tmp_path / "r"), "logger": "none",
+              "progress": False}
+    policy = TensorDictModule(torch.nn.Linear(3, 1), in_keys=["observation"], out_keys=["action"])
+    run = Run.from_config(config, algorithm="test")
+    collector = Collector(make_env("Pendulum", seed=0), policy, frames_per_batch=100, total_frames=-1)
+    ends = lambda start: 300 if start < 300 else min(start + 200, 900)  # noqa: E731  (one batch of 300, then 200s)
+    sizes = []
+    for batch in run.collect(collector, batch_end=ends):
+        sizes.append(batch.numel())
+        run.record(batch)
+    assert sizes == [300, 200, 200, 200] and run.env_steps == 900
+    run = Run.from_config({**config, "run_dir": str(tmp_path / "s")}, algorithm="test")
+    with pytest.raises(ValueError, match="batch starting at env step 0 must end after it and by total_steps=900; "
+                                         "the schedule says 1000"):
+        next(iter(run.collect(collector, batch_end=lambda start: 1000)))
+
+
 def test_wandb_ids_are_unique_per_run_folder_and_stable_across_resumes(tmp_path, monkeypatch):
     import torchrl_mbrl.record.run as run_module
 

@@ -8,6 +8,7 @@ from torchrl_mbrl.modules.actors import (
 from torchrl_mbrl.modules.exploration import OrnsteinUhlenbeckNoise
 from torchrl_mbrl.modules.ensemble import ACTIVATIONS, EnsembleLinear, EnsembleMLP
 from torchrl_mbrl.modules.normalizer import Normalizer, RunningMoments
+from torchrl_mbrl.modules.switch_policy import SwitchPolicy
 from torchrl_mbrl.modules.task_policy import TaskCyclingPolicy
 from torchrl_mbrl.modules.world_model import PROPAGATIONS, EnsembleWorldModel, Propagation
 
@@ -22,6 +23,7 @@ __all__ = [
     "OrnsteinUhlenbeckNoise",
     "Propagation",
     "RunningMoments",
+    "SwitchPolicy",
     "TaskCyclingPolicy",
     "deterministic_actor",
     "gaussian_actor",

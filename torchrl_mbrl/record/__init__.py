@@ -5,12 +5,13 @@ from torchrl_mbrl.record.config import apply_env_overrides, command_line_keys
 from torchrl_mbrl.record.results import RESULTS_FORMAT, RunResults, final_performance, library_versions
 from torchrl_mbrl.record.run import LOGGERS, METRIC_STREAMS, Run
 from torchrl_mbrl.record.schema import (
-    ConfigError, DynaSettings, EnsembleDynaSettings, OffPolicySettings, OnPolicySettings, RunSettings, check_config, exit_on_config_error, setting,
+    ClipPPOSettings, ConfigError, DynaSettings, EnsembleDynaSettings, OffPolicySettings, OnPolicySettings, RunSettings, check_config, exit_on_config_error, setting,
 )
 from torchrl_mbrl.record.timing import ActionTimer
 
 __all__ = [
     "ActionTimer",
+    "ClipPPOSettings",
     "ConfigError",
     "DynaSettings",
     "EnsembleDynaSettings",

@@ -10,7 +10,7 @@ import re
 import random
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -473,18 +473,29 @@ class Run:
     #             run.log(metrics)
     #             run.end_of_batch(state)           # checkpoint when due
     #         return run.close(collector, state)
-    def collect(self, collector):
+    def collect(self, collector, batch_end: Callable[[int], int] | None = None):
         """The run's batches until ``total_steps`` env steps are done: the random phase (``random_steps``), then
         ``frames_per_batch`` steps each, the last one short if the budget says so; none for a run that is
         already done (a finished run resumed with the same budget is left as it is).
 
         The collector must be built with ``frames_per_batch=run.collector_frames``: its batches are joined
-        (along time) into the run's."""
+        (along time) into the run's. A recipe with a schedule of its own (phases of different batch sizes)
+        passes ``batch_end``, the env step at which the batch starting at a given step ends, and builds its
+        collector with a ``frames_per_batch`` that divides every such batch."""
         if self.done:
             log.info("%s has already run its %d env steps: nothing to do", self.dir, self.results.total_steps)
             return
+        schedule = batch_end or self._batch_end
+
+        def batch_end(start: int) -> int:
+            end = schedule(start)
+            if not start < end <= self.results.total_steps:
+                raise ValueError(f"the batch starting at env step {start} must end after it and by total_steps="
+                                 f"{self.results.total_steps}; the schedule says {end}")
+            return end
+
         step, parts = self.env_steps, []
-        end = self._batch_end(step)
+        end = batch_end(step)
         for part in collector:
             parts.append(part)
             step += part.numel()
@@ -497,7 +508,7 @@ class Run:
             yield parts[0] if len(parts) == 1 else torch.cat(parts, dim=parts[0].batch_dims - 1)
             if step >= self.results.total_steps:
                 return
-            parts, end = [], self._batch_end(step)
+            parts, end = [], batch_end(step)
 
     def end_of_batch(self, state: dict[str, Any]) -> None:
         """Checkpoint ``state`` when due (the last checkpoint is :meth:`close`'s)."""

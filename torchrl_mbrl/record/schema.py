@@ -175,6 +175,24 @@ class OnPolicySettings(RunSettings):
 
 
 @dataclass
+class ClipPPOSettings(OnPolicySettings):
+    """The PPO update's keys (the PPO recipe, MB-MF's fine-tuning phase): :class:`~torchrl_mbrl.trainers.PPOTrainer`."""
+
+    clip_epsilon: float = setting(gt=0)
+    lr: float = setting(gt=0)
+    lr_decay_steps: int | None = setting(ge=1)
+    epochs: int = setting(ge=1)
+    num_minibatches: int = setting(ge=1)
+    max_grad_norm: float | None = setting(gt=0)
+
+    def ppo_options(self) -> dict[str, Any]:
+        """These settings as :class:`~torchrl_mbrl.trainers.PPOTrainer` keywords."""
+        keys = ("clip_epsilon", "entropy_coeff", "gamma", "gae_lambda", "lr", "lr_decay_steps", "value_lr", "epochs",
+                "value_epochs", "num_minibatches", "max_grad_norm", "bootstrap_truncated")
+        return {key: getattr(self, key) for key in keys}
+
+
+@dataclass
 class DynaSettings(RunSettings):
     """The keys the Dyna recipes (ME-TRPO, SLBO, MB-MPO) share: the policy and the TRPO step.
     ``kl_tolerance``: the line search accepts a KL up to ``kl_tolerance x max_kl`` (None: no KL check)."""

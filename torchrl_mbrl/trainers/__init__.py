@@ -2,5 +2,16 @@
 from __future__ import annotations
 
 from torchrl_mbrl.trainers.dynamics import DynamicsTrainer, FitResult, drop_nonfinite, nonfinite_rows
+from torchrl_mbrl.trainers.imitation import BehaviourCloning, CloningFit, expert_actions
+from torchrl_mbrl.trainers.ppo import PPOTrainer
 
-__all__ = ["DynamicsTrainer", "FitResult", "drop_nonfinite", "nonfinite_rows"]
+__all__ = [
+    "BehaviourCloning",
+    "CloningFit",
+    "DynamicsTrainer",
+    "FitResult",
+    "PPOTrainer",
+    "drop_nonfinite",
+    "expert_actions",
+    "nonfinite_rows",
+]

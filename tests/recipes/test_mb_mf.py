@@ -1,0 +1,105 @@
+"""MB-MF: the phase schedule, the settings' checks, exact resume in every phase, and the hand-overs on
+InvertedPendulum."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from torchrl_mbrl.bench.config import find_recipes
+from torchrl_mbrl.record import ConfigError, RunResults
+
+RECIPES = find_recipes(Path(__file__).resolve().parents[2] / "recipes")
+
+# tiny settings for plumbing tests: a 32x32 model, 50 candidates, 5 cloning epochs
+TINY = ["env=Pendulum", "model_hidden_sizes=[32,32]", "population=50", "horizon=5", "bc_epochs=5", "bc_batch_size=100",
+        "init_random_steps=200", "model_based_steps=600", "model_batch_steps=200", "dagger_iterations=2",
+        "dagger_steps=150", "frames_per_batch=200", "relabel_chunk=50", "eval_episodes=1", "model_epochs=2"]
+
+
+def test_the_schedule_follows_the_originals_phases(recipe_config):
+    """MBBL's exp_1 settings on Pendulum (horizon 200): 1000 random steps, MPC batches of 1000 to 8000, 3 DAgger
+    batches of 1750 rounded up to whole episodes (1800), then PPO batches of 1000."""
+    module = RECIPES["mb_mf"].module()
+    cfg = recipe_config("mb_mf", ["env=Pendulum", "run_dir=/tmp/unused"])
+    s = module.Schedule.from_settings(cfg)
+    assert (s.random_end, s.mb_end, s.ppo_start, s.total) == (1000, 8000, 8000 + 3 * 1800, 200000)
+    assert [s.phase(t) for t in (0, 999, 1000, 7999, 8000, 13399, 13400)] == [
+        "random", "random", "model_based", "model_based", "dagger", "dagger", "ppo"]
+    ends, step = [], 0
+    while step < 16000:
+        step = s.batch_end(step)
+        ends.append(step)
+    assert ends == [1000, 2000, 3000, 4000, 5000, 6000, 7000, 8000, 9800, 11600, 13400, 14400, 15400, 16400]
+    assert s.collector_frames == 200
+    original = module.Schedule.from_settings(recipe_config("mb_mf", ["env=Pendulum", "run_dir=/tmp/unused",
+                                                                    "pretraining_in_budget=false"]))
+    assert original.total == 13400 + 200000  # PPO's own 200k after the uncounted pretraining, as MBBL ran it
+
+
+@pytest.mark.parametrize("override, message", [
+    ("model_based_steps=500", "model_based_steps=500: the model-based phase includes the init_random_steps=1000"),
+    ("bc_batch_size=8000", "bc_batch_size=8000: above the 7200 demonstrations"),
+    ("total_steps=13000", "total_steps=13000: the random, model-based and DAgger phases take 13400 steps"),
+    ("dagger_actor=expert", "dagger_actor"),
+])
+def test_bad_settings_are_refused_before_anything_runs(recipe_config, override, message):
+    with pytest.raises(ConfigError, match=message):
+        recipe_config("mb_mf", ["env=Pendulum", "run_dir=/tmp/unused", override])
+
+
+def test_smoke_every_phase_runs_and_every_visited_state_is_relabelled(run_recipe, tmp_path):
+    result = run_recipe("mb_mf", *TINY, "total_steps=1400", "logger=csv", run_dir=tmp_path / "run")
+    assert result.status == "finished" and result.env_steps == 1400
+    assert set(result.metrics) >= {"random_s", "model_based_s", "dagger_s", "ppo_s", "action_selection_s"}
+    assert result.metrics["action_selections"] == 400  # the MPC acted in the model-based phase only
+    assert len(result.eval_returns) == 3  # one deterministic episode after each of the three distillations
+    state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["objects"]
+    assert state["policy"]["_extra_state"]["active"] == "actor"
+    demonstrations = state["cloning"]["dataset"]
+    assert demonstrations["observation"].shape[0] == 600 + 2 * 200  # every played and every DAgger-visited state
+    assert len(list((tmp_path / "run" / "logs").rglob("time/relabel_s.csv"))) == 1
+
+
+@pytest.mark.parametrize("dies", [400, 800, 1200])  # in the model-based, DAgger and PPO phases
+def test_a_run_killed_in_any_phase_resumes_in_that_phase_exactly(run_recipe, tmp_path, monkeypatch, die_after,
+                                                               one_thread, dies):
+    common = [*TINY, "total_steps=1400", "checkpoint_every=200", "logger=csv"]
+    straight = run_recipe("mb_mf", *common, run_dir=tmp_path / "straight")
+    with monkeypatch.context() as patch:
+        die_after(patch, dies + 100)  # after the checkpoint at `dies`: the steps since are lost and redone
+        with pytest.raises(KeyboardInterrupt):
+            run_recipe("mb_mf", *common, run_dir=tmp_path / "killed")
+    resumed = run_recipe("mb_mf", *common, "resume=true", run_dir=tmp_path / "killed")
+    assert resumed.episode_returns == straight.episode_returns  # same actions, same env draws
+    assert resumed.eval_returns == straight.eval_returns
+    a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)["objects"]
+    b = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)["objects"]
+    assert all(torch.equal(a["policy"][k], b["policy"][k]) for k in a["policy"] if torch.is_tensor(a["policy"][k]))
+    assert torch.equal(a["cloning"]["dataset"]["action"], b["cloning"]["dataset"]["action"])
+    assert RunResults.load(tmp_path / "killed" / "results.json").status == "finished"
+
+
+def test_the_hand_overs_on_inverted_pendulum(run_recipe, one_thread):
+    """Each hand-over keeps what the previous phase reached (paper: MB-MF ends at -182 on InvertedPendulum after
+    PPO, random play about -205, so the end is not checked). Cut down for the CPU as the RS test: a 2x200 model,
+    500 random steps then 5 MPC batches of 100 (500 x 10 random shooting), cloning at batch 100, 2 DAgger batches
+    of 400, 2000 PPO steps. DAgger is played by the clone and PPO starts at log-std -1 (the named options;
+    what ran, an untrained player and log-std 0, makes PPO's first batch noise). Seeds 0-2 (about 50 s each at
+    one thread): the MPC's last episodes all -0.0; the clone of the model-based phase alone, median of 3
+    deterministic episodes -58.1 / -92.7 / -99.4; after DAgger -0.0 for all; PPO's first batch (10 episodes)
+    median -0.0 / -1.9 / -0.5."""
+    result = run_recipe(
+        "mb_mf", "env=InvertedPendulum", "logger=none", "model_hidden_sizes=[200,200]", "population=500",
+        "horizon=10", "init_random_steps=500", "model_based_steps=1000", "model_batch_steps=100",
+        "dagger_iterations=2", "dagger_steps=400", "bc_batch_size=100", "eval_episodes=3",
+        "dagger_actor=distilled", "handover_log_std=-1", "total_steps=2800",
+    )
+    steps, returns = np.array(result.episode_steps), np.array(result.episode_returns)
+    assert np.all(returns[(steps > 500) & (steps <= 1000)][-3:] > -5.0), returns  # the MPC
+    clones = np.array(result.eval_returns).reshape(3, 3)  # after the model-based phase, after each DAgger batch
+    assert np.median(clones[0]) >= -150 and np.median(clones[-1]) >= -20, clones
+    first_ppo = returns[(steps > 1800) & (steps <= 2800)]
+    assert len(first_ppo) == 10 and np.median(first_ppo) >= -50, first_ppo
