@@ -6,7 +6,8 @@ Random shooting with MBBL's MB-MF settings (250 candidates x depth 20, what ran;
 second and the ratio against one state per call, medians of --repeats.
 
     python benchmarks/dagger_relabel.py                    # MBBL's sizes
-    python benchmarks/dagger_relabel.py --hidden 200 --population 500 --horizon 10 --threads 1   # the test's
+    python benchmarks/dagger_relabel.py --env InvertedPendulum --hidden 200 --population 500 --horizon 10 \
+        --threads 1 --states 256 --chunks 1 8 32 128      # the test's
 """
 from __future__ import annotations
 
@@ -27,8 +28,8 @@ def main() -> None:
     parser.add_argument("--hidden", type=int, default=1000)
     parser.add_argument("--population", type=int, default=250)
     parser.add_argument("--horizon", type=int, default=20)
-    parser.add_argument("--states", type=int, default=128)
-    parser.add_argument("--chunks", type=int, nargs="+", default=[1, 8, 32, 128])
+    parser.add_argument("--states", type=int, default=64)
+    parser.add_argument("--chunks", type=int, nargs="+", default=[1, 4, 8, 16, 32])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--device", default="cpu")
@@ -58,7 +59,7 @@ def main() -> None:
             for chunk, s in seconds.items()]
     print(f"{args.env}: {args.states} states, RS {args.population} x {args.horizon} on {args.hidden}x{args.hidden}, "
           f"{torch.get_num_threads()} threads, {device}")
-    print(markdown_table(["states per call", "states/s", "ms per state", f"vs {args.chunks[0]} per call"], rows))
+    print(markdown_table(["states per call", "states/s", "ms per state", f"x {args.chunks[0]} per call"], rows))
 
 
 if __name__ == "__main__":

@@ -5,8 +5,7 @@
 #   python recipes/mb_mf/mb_mf.py env=InvertedPendulum model_hidden_sizes=[200,200] bc_epochs=100 total_steps=30000
 env: InvertedPendulum
 seed: 0
-total_steps: 200000
-pretraining_in_budget: true  # every real step counts; false: PPO gets total_steps on its own after pretraining (what ran)
+total_steps: 200000          # every real step counts; the original's PPO ran 200k of its own after pretraining (213400 on the 200-step envs)
 obs_noise: 0.0
 action_noise: 0.0
 device: cpu
@@ -35,10 +34,10 @@ bc_validation_ratio: 0.1     # held out and logged, not used to stop
 dagger_iterations: 3
 dagger_steps: 1750           # per iteration, rounded up to whole episodes (2000 steps at horizon 1000)
 dagger_actor: initial        # initial: the untrained policy plays DAgger's episodes (what ran) | distilled: the clone
-relabel_chunk: 8             # states per batched MPC call while relabelling (fastest on a 2-core CPU: benchmarks/dagger_relabel.py)
+relabel_chunk: 8             # states per batched MPC call while relabelling (4-16 fastest on the 2-core CPU: benchmarks/dagger_relabel.py)
 pretrain_whitening: false    # false: the clone sees raw observations, PPO's whitener starts afresh (what ran) | true: whitened from the start
-handover_log_std: null       # null: the log-std stays at init_log_std (what ran); a number: set at the PPO hand-over
-eval_episodes: 1             # deterministic episodes of the clone after each distillation (a separate env; 0: none)
+handover_log_std: null       # null: the log-std stays at init_log_std (what ran); a number: set when the clone first acts (DAgger if distilled, else PPO)
+eval_episodes: 1             # after each distillation, eval_episodes x horizon steps of the clone's deterministic episodes (a separate env; 0: none)
 
 # phase 5: PPO from the cloned policy, MBBL's settings for MB-MF (ppo_policy.py, mbmf_config.py)
 hidden_sizes: [64, 64]

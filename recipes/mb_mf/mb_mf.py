@@ -55,7 +55,6 @@ class MBMFSettings(ClipPPOSettings):
     phase's are :class:`~torchrl_mbrl.record.ClipPPOSettings` (``hidden_sizes`` etc. are the policy's)."""
 
     env: str = setting(choices=ENV_NAMES)
-    pretraining_in_budget: bool = setting()
     # the model-based phase
     init_random_steps: int = setting(ge=1)
     model_based_steps: int = setting(ge=1)
@@ -89,15 +88,17 @@ class MBMFSettings(ClipPPOSettings):
         if self.model_based_steps < self.init_random_steps:
             yield (f"model_based_steps={self.model_based_steps}: the model-based phase includes the "
                    f"init_random_steps={self.init_random_steps} random steps; at least that many")
-        train_rows = math.floor(self.model_based_steps * (1 - self.bc_validation_ratio))
+        train_rows = self.model_based_steps - int(self.model_based_steps * self.bc_validation_ratio)  # as fit() splits
         if self.bc_batch_size > train_rows:
             yield (f"bc_batch_size={self.bc_batch_size}: above the {train_rows} demonstrations the first "
                    f"distillation trains on (model_based_steps x (1 - bc_validation_ratio))")
+        if self.pretrain_whitening and not self.observation_norm:
+            yield "pretrain_whitening=true: needs the policy's whitener (observation_norm=true)"
         if self.env in ENV_NAMES:
             schedule = Schedule.from_settings(self)
-            if self.pretraining_in_budget and self.total_steps <= schedule.ppo_start:
+            if self.total_steps <= schedule.ppo_start:
                 yield (f"total_steps={self.total_steps}: the random, model-based and DAgger phases take "
-                       f"{schedule.ppo_start} steps; PPO needs some (or pretraining_in_budget=false)")
+                       f"{schedule.ppo_start} steps; PPO needs some")
 
 
 @dataclass(frozen=True)
@@ -123,8 +124,7 @@ class Schedule:
         horizon = env_spec(cfg.env).horizon
         dagger_batch = math.ceil(cfg.dagger_steps / horizon) * horizon  # MBBL's sampler played whole episodes
         ppo_start = cfg.model_based_steps + cfg.dagger_iterations * dagger_batch
-        total = cfg.total_steps if cfg.pretraining_in_budget else ppo_start + cfg.total_steps
-        return cls(cfg.init_random_steps, cfg.model_based_steps, ppo_start, total, cfg.model_batch_steps,
+        return cls(cfg.init_random_steps, cfg.model_based_steps, ppo_start, cfg.total_steps, cfg.model_batch_steps,
                    dagger_batch, cfg.frames_per_batch)
 
     def phase(self, step: int) -> str:
@@ -156,7 +156,7 @@ class Schedule:
 def train(cfg: MBMFSettings) -> RunResults:
     """One MB-MF run; ``cfg`` as :func:`configure` leaves it (validated)."""
     schedule = Schedule.from_settings(cfg)
-    run = Run.from_config({**cfg.to_dict(), "total_steps": schedule.total}, algorithm="mb_mf")
+    run = Run.from_config(cfg.to_dict(), algorithm="mb_mf")
     env_seed, planner_seed, model_seed, cloning_seed, eval_seed = spawn_seeds(cfg.seed, 5)
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
@@ -200,25 +200,24 @@ def train(cfg: MBMFSettings) -> RunResults:
     policy = SwitchPolicy({"planner": timed_planner, "initial": initial_actor, "actor": actor}, active="planner")
     collector = Collector(env, policy, frames_per_batch=schedule.collector_frames, total_frames=-1, device=device,
                           init_random_frames=schedule.random_end)
-    state = {"env": env, "policy": policy, "critic": critic, "trainer": trainer, "buffer": buffer,
-             "cloning": cloning, "ppo": ppo}
+    state = {"env": env, "policy": policy, "model": model, "critic": critic, "model_trainer": trainer,
+             "buffer": buffer, "cloning": cloning, "ppo": ppo}
     if eval_env is not None:
         state["eval_env"] = eval_env  # its initial states go on where they were
     run.restore(state, collector)
 
-    def fit_model(batch) -> dict[str, float]:
+    def fit_model(transitions) -> dict[str, float]:
         """MBBL's RS refit: a third of the newest batch held out (logged only), the rest trains with the buffer."""
-        transitions, rejected = drop_nonfinite(batch.select("observation", "action", "next"))
         start = time.perf_counter()
         fit = trainer.fit(buffer, newest=transitions)
         buffer.extend(transitions)
-        return {"model/final_train_loss": fit.train_loss[-1], "time/model_fit_s": time.perf_counter() - start,
-                "data/rejected_transitions": rejected}
+        return {"model/final_train_loss": fit.train_loss[-1], "time/model_fit_s": time.perf_counter() - start}
 
     def distill() -> dict[str, float]:
         """Clone the demonstrations into the policy's mean; play the clone deterministically on the eval env."""
         start = time.perf_counter()
         fit = cloning.fit()
+        collector.update_policy_weights_()
         metrics = {"distill/train_loss": fit.train_loss[-1], "distill/demonstrations": len(cloning),
                    "time/distill_s": time.perf_counter() - start}
         if fit.val_loss is not None:
@@ -230,8 +229,8 @@ def train(cfg: MBMFSettings) -> RunResults:
         return metrics
 
     def hand_over_to(name: str) -> None:
-        if name == "actor" and cfg.handover_log_std is not None:
-            reset_log_std(actor, cfg.handover_log_std)
+        if name == "actor" and policy.active != "actor" and cfg.handover_log_std is not None:
+            reset_log_std(actor, cfg.handover_log_std)  # the clone's first turn to act (DAgger or PPO)
         policy.switch(name)
         collector.update_policy_weights_()
 
@@ -244,8 +243,9 @@ def train(cfg: MBMFSettings) -> RunResults:
             if phase in ("random", "model_based"):
                 if (planning_s := timed_planner.lap()) is not None:
                     metrics["time/planning_s"] = planning_s  # seconds per action in this batch
-                metrics.update(fit_model(batch))
-                cloning.add(batch)  # what was played is demonstrated, random steps included
+                transitions, rejected = drop_nonfinite(batch.select("observation", "action", "next"))
+                metrics.update(fit_model(transitions), **{"data/rejected_transitions": rejected})
+                cloning.add(transitions)  # what was played is demonstrated, random steps included
                 cloning.perturb_actions(cfg.demo_action_noise)
                 if cfg.pretrain_whitening:
                     moments.update(batch.get("observation").reshape(-1, spec.observation_dim))
@@ -266,6 +266,7 @@ def train(cfg: MBMFSettings) -> RunResults:
                 start = time.perf_counter()
                 metrics.update(ppo.update(batch, step - schedule.ppo_start))
                 moments.update_from(batch)  # the next batch is whitened with every observation so far
+                collector.update_policy_weights_()
                 metrics["time/updates_per_s"] = ppo.updates_per_batch / (time.perf_counter() - start)
             if step == schedule.ppo_start and phase != "ppo":  # pretraining done: PPO from the clone
                 hand_over_to("actor")

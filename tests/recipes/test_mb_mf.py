@@ -34,20 +34,20 @@ def test_the_schedule_follows_the_originals_phases(recipe_config):
         ends.append(step)
     assert ends == [1000, 2000, 3000, 4000, 5000, 6000, 7000, 8000, 9800, 11600, 13400, 14400, 15400, 16400]
     assert s.collector_frames == 200
-    original = module.Schedule.from_settings(recipe_config("mb_mf", ["env=Pendulum", "run_dir=/tmp/unused",
-                                                                    "pretraining_in_budget=false"]))
-    assert original.total == 13400 + 200000  # PPO's own 200k after the uncounted pretraining, as MBBL ran it
+    reacher = module.Schedule.from_settings(recipe_config("mb_mf", ["env=Reacher", "run_dir=/tmp/unused"]))
+    assert (reacher.ppo_start, reacher.dagger_batch) == (8000 + 3 * 1750, 1750)  # 35 whole 50-step episodes
 
 
 @pytest.mark.parametrize("override, message", [
     ("model_based_steps=500", "model_based_steps=500: the model-based phase includes the init_random_steps=1000"),
     ("bc_batch_size=8000", "bc_batch_size=8000: above the 7200 demonstrations"),
     ("total_steps=13000", "total_steps=13000: the random, model-based and DAgger phases take 13400 steps"),
+    ("pretrain_whitening=true observation_norm=false", "pretrain_whitening=true: needs the policy's whitener"),
     ("dagger_actor=expert", "dagger_actor"),
 ])
 def test_bad_settings_are_refused_before_anything_runs(recipe_config, override, message):
     with pytest.raises(ConfigError, match=message):
-        recipe_config("mb_mf", ["env=Pendulum", "run_dir=/tmp/unused", override])
+        recipe_config("mb_mf", ["env=Pendulum", "run_dir=/tmp/unused", *override.split()])
 
 
 def test_smoke_every_phase_runs_and_every_visited_state_is_relabelled(run_recipe, tmp_path):
@@ -63,10 +63,14 @@ def test_smoke_every_phase_runs_and_every_visited_state_is_relabelled(run_recipe
     assert len(list((tmp_path / "run" / "logs").rglob("time/relabel_s.csv"))) == 1
 
 
-@pytest.mark.parametrize("dies", [400, 800, 1200])  # in the model-based, DAgger and PPO phases
+OPTIONS = ["dagger_actor=distilled", "pretrain_whitening=true", "handover_log_std=-1"]  # the named improvements
+
+
+@pytest.mark.parametrize("dies, options", [(400, []), (800, []), (1200, []), (800, OPTIONS)],
+                         ids=["model_based", "dagger", "ppo", "dagger-options"])
 def test_a_run_killed_in_any_phase_resumes_in_that_phase_exactly(run_recipe, tmp_path, monkeypatch, die_after,
-                                                               one_thread, dies):
-    common = [*TINY, "total_steps=1400", "checkpoint_every=200", "logger=csv"]
+                                                               one_thread, dies, options):
+    common = [*TINY, *options, "total_steps=1400", "checkpoint_every=200", "logger=csv"]
     straight = run_recipe("mb_mf", *common, run_dir=tmp_path / "straight")
     with monkeypatch.context() as patch:
         die_after(patch, dies + 100)  # after the checkpoint at `dies`: the steps since are lost and redone
@@ -78,6 +82,7 @@ def test_a_run_killed_in_any_phase_resumes_in_that_phase_exactly(run_recipe, tmp
     a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)["objects"]
     b = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)["objects"]
     assert all(torch.equal(a["policy"][k], b["policy"][k]) for k in a["policy"] if torch.is_tensor(a["policy"][k]))
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
     assert torch.equal(a["cloning"]["dataset"]["action"], b["cloning"]["dataset"]["action"])
     assert RunResults.load(tmp_path / "killed" / "results.json").status == "finished"
 
@@ -85,9 +90,9 @@ def test_a_run_killed_in_any_phase_resumes_in_that_phase_exactly(run_recipe, tmp
 def test_the_hand_overs_on_inverted_pendulum(run_recipe, one_thread):
     """Each hand-over keeps what the previous phase reached (paper: MB-MF ends at -182 on InvertedPendulum after
     PPO, random play about -205, so the end is not checked). Cut down for the CPU as the RS test: a 2x200 model,
-    500 random steps then 5 MPC batches of 100 (500 x 10 random shooting), cloning at batch 100, 2 DAgger batches
-    of 400, 2000 PPO steps. DAgger is played by the clone and PPO starts at log-std -1 (the named options;
-    what ran, an untrained player and log-std 0, makes PPO's first batch noise). Seeds 0-2 (about 50 s each at
+    500 random steps then 5 MPC batches of 100 (500 x 10 random shooting), cloning in minibatches of 100, 2 DAgger
+    batches of 400, one PPO batch. The clone plays DAgger and PPO, at log-std -1 (the named options; what ran,
+    an untrained DAgger player and log-std 0, makes PPO's first batch noise). Seeds 0-2 (about 50 s each at
     one thread): the MPC's last episodes all -0.0; the clone of the model-based phase alone, median of 3
     deterministic episodes -58.1 / -92.7 / -99.4; after DAgger -0.0 for all; PPO's first batch (10 episodes)
     median -0.0 / -1.9 / -0.5."""

@@ -108,6 +108,15 @@ def test_a_damaged_checkpoint_is_named_and_the_run_marked_failed(tmp_path):
     assert saved.status == "failed" and "damaged" in saved.error
 
 
+def test_a_checkpoint_of_another_state_layout_is_named(tmp_path):
+    """A recipe whose state is laid out otherwise than the checkpoint's (an earlier version) gets a clear error."""
+    run = _run(tmp_path)
+    run.record(_batch([1, 1], [False, True]))
+    run.checkpoint({"optim_actor": torch.nn.Linear(1, 1)})
+    with pytest.raises(ValueError, match="holds no ppo \\(it holds optim_actor\\): it was written by another version"):
+        _run(tmp_path, resume=True).restore({"ppo": torch.nn.Linear(1, 1)})
+
+
 def test_checkpoints_hold_only_the_filled_rows_of_a_replay_buffer(tmp_path):
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 

@@ -78,6 +78,10 @@ def test_the_set_grows_and_the_state_round_trips():
     actor_b.load_state_dict(actor_a.state_dict())
     b.load_state_dict(state)
     assert torch.equal(b.dataset["action"], a.dataset["action"])
+    b.load_state_dict(a.state_dict())  # in memory: the sets are copies, not one set perturbed twice
+    b.perturb_actions(1.0)
+    assert not torch.equal(b.dataset["action"], a.dataset["action"])
+    b.load_state_dict(state)
     assert a.fit().train_loss == b.fit().train_loss  # same order, same Adam state
 
 

@@ -28,15 +28,14 @@ def batch_of(seed: int):
     return actor, critic, batch
 
 
-@pytest.mark.parametrize("value_epochs", [1, 3])
-def test_the_policy_steps_only_in_its_own_epochs(value_epochs):
-    """With epochs=1 the policy after the update is the same whatever value_epochs is; the value net is not."""
+def test_the_policy_steps_only_in_its_own_epochs():
+    """With epochs=1 the policy after the update is the same with 1 or 3 value epochs; the value net is not."""
     results = {}
-    for v in (1, value_epochs):
+    for value_epochs in (1, 3):
         actor, critic, batch = batch_of(0)
         torch.manual_seed(1)
-        PPOTrainer(actor, critic, epochs=1, value_epochs=v, num_minibatches=4).update(batch, 0)
-        results[v] = ([p.clone() for p in actor.parameters()], [p.clone() for p in critic.parameters()])
-    (actor_a, critic_a), (actor_b, critic_b) = results[1], results[value_epochs]
+        PPOTrainer(actor, critic, epochs=1, value_epochs=value_epochs, num_minibatches=4).update(batch, 0)
+        results[value_epochs] = ([p.clone() for p in actor.parameters()], [p.clone() for p in critic.parameters()])
+    (actor_a, critic_a), (actor_b, critic_b) = results[1], results[3]
     assert all(torch.equal(a, b) for a, b in zip(actor_a, actor_b))
-    assert all(torch.equal(a, b) for a, b in zip(critic_a, critic_b)) == (value_epochs == 1)
+    assert not all(torch.equal(a, b) for a, b in zip(critic_a, critic_b))

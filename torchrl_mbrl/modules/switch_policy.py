@@ -66,10 +66,10 @@ class SwitchPolicy(TensorDictModuleBase):
         for key in self.out_keys:
             value = tensordict.get(key, None)
             if value is not None:
-                self._templates.setdefault(key, (value.shape[len(batch):], value.dtype))
+                self._templates.setdefault(key, (value.shape[len(batch):], value.dtype, value.device))
             elif key in self._templates:
-                shape, dtype = self._templates[key]
-                tensordict.set(key, torch.zeros((*batch, *shape), dtype=dtype, device=tensordict.device))
+                shape, dtype, device = self._templates[key]
+                tensordict.set(key, torch.zeros((*batch, *shape), dtype=dtype, device=device))
             else:  # never written yet: ask the policy that writes it for its shape once
                 self._fill_from_writer(tensordict, key)
         return tensordict
@@ -80,7 +80,7 @@ class SwitchPolicy(TensorDictModuleBase):
             probe = writer(tensordict.select(*writer.in_keys, strict=False).clone())
         value = probe.get(key)
         batch = tensordict.batch_size
-        self._templates[key] = (value.shape[len(batch):], value.dtype)
+        self._templates[key] = (value.shape[len(batch):], value.dtype, value.device)
         tensordict.set(key, torch.zeros_like(value))
 
     def get_extra_state(self) -> dict:

@@ -412,6 +412,11 @@ class Run:
             self.finish("failed", message)
             raise RuntimeError(message) from exc
         self._check_resumed_config(payload["results"])
+        missing = [name for name in state if name not in payload["objects"]]
+        if missing:  # e.g. a checkpoint of an earlier version of the recipe, whose state was laid out otherwise
+            raise ValueError(f"the checkpoint {self.checkpoint_path} holds no {', '.join(missing)} (it holds "
+                             f"{', '.join(payload['objects'])}): it was written by another version of this recipe "
+                             "and cannot be resumed by this one; start a new run_dir")
         for name, obj in state.items():
             saved = payload["objects"][name]
             if isinstance(obj, EnvBase):

@@ -35,8 +35,8 @@ class BehaviourCloning:
     its mean (``loc``): the log-std gets no gradient. Any other ``TensorDictModule`` is cloned on the action it
     writes. The parameters are the policy's own (BCLoss shares them), so the policy in a collector learns.
 
-    Each :meth:`fit` shuffles the set once, holds out ``validation_ratio`` of it (reported, not used to stop),
-    and runs ``epochs`` passes over the rest in that fixed order, in minibatches of ``batch_size`` with the last
+    Each :meth:`fit` shuffles the set once, holds out ``validation_ratio`` of it (reported, not used to stop;
+    redrawn at every fit, so after a DAgger refit it holds rows earlier fits trained on, as the original's), and runs ``epochs`` passes over the rest in that fixed order, in minibatches of ``batch_size`` with the last
     partial one dropped. Adam's state persists from one fit to the next (DAgger refits continue).
 
     Args:
@@ -126,19 +126,16 @@ class BehaviourCloning:
         return result
 
     def state_dict(self) -> dict:
+        dataset = None if self.dataset is None else self.dataset.clone().to_dict()  # perturb_actions writes in place
+        device = None if self.dataset is None or self.dataset.device is None else str(self.dataset.device)
         return {"optimizer": self.optimizer.state_dict(), "generator": self.generator.get_state(),
-                "dataset": None if self.dataset is None else self.dataset.to_dict()}
+                "dataset": dataset, "device": device}
 
     def load_state_dict(self, state: dict) -> None:
         self.optimizer.load_state_dict(state["optimizer"])
         self.generator.set_state(state["generator"])
         data = state["dataset"]
-        self.dataset = None if data is None else TensorDict(data, batch_size=[len(next(iter(_leaves(data))))])
-
-
-def _leaves(tree: dict):
-    for value in tree.values():
-        yield from _leaves(value) if isinstance(value, dict) else (value,)
+        self.dataset = None if data is None else TensorDict.from_dict(data, batch_dims=1, device=state["device"]).clone()
 
 
 @torch.no_grad()
