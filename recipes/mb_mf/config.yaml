@@ -34,7 +34,7 @@ bc_validation_ratio: 0.1     # held out and logged, not used to stop
 dagger_iterations: 3
 dagger_steps: 1750           # per iteration, rounded up to whole episodes (2000 steps at horizon 1000)
 dagger_actor: initial        # initial: the untrained policy plays DAgger's episodes (what ran) | distilled: the clone
-relabel_chunk: 8             # states per batched MPC call while relabelling (4-16 fastest on the 2-core CPU: benchmarks/dagger_relabel.py)
+relabel_chunk: 8             # states per batched MPC call while relabelling (best at the test's sizes on the CPU: benchmarks/dagger_relabel.py)
 pretrain_whitening: false    # false: the clone sees raw observations, PPO's whitener starts afresh (what ran) | true: whitened from the start
 handover_log_std: null       # null: the log-std stays at init_log_std (what ran); a number: set when the clone first acts (DAgger if distilled, else PPO)
 eval_episodes: 1             # after each distillation, eval_episodes x horizon steps of the clone's deterministic episodes (a separate env; 0: none)
