@@ -263,11 +263,9 @@ def train(cfg: MBMFSettings) -> RunResults:
                     moments.update(relabelled.get("observation"))
                 metrics.update(distill())
             else:
-                start = time.perf_counter()
                 metrics.update(ppo.update(batch, step - schedule.ppo_start))
                 moments.update_from(batch)  # the next batch is whitened with every observation so far
                 collector.update_policy_weights_()
-                metrics["time/updates_per_s"] = ppo.updates_per_batch / (time.perf_counter() - start)
             if step == schedule.ppo_start and phase != "ppo":  # pretraining done: PPO from the clone
                 hand_over_to("actor")
             now = time.perf_counter()

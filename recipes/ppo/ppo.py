@@ -14,7 +14,6 @@ writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps.
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import hydra
@@ -62,11 +61,10 @@ def train(cfg: PPOSettings) -> RunResults:
     with run:
         for batch in run.collect(collector):  # collect one on-policy batch
             run.record(batch)
-            start = time.perf_counter()
             metrics = ppo.update(batch, run.env_steps)  # GAE, then clipped-surrogate and value epochs over minibatches
             moments.update_from(batch)  # the next batch is whitened with every observation so far
             collector.update_policy_weights_()
-            run.log({**metrics, "time/updates_per_s": ppo.updates_per_batch / (time.perf_counter() - start)})
+            run.log(metrics)
             run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)
 

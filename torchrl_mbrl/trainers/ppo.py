@@ -1,6 +1,8 @@
 """The PPO update as MBBL ran it, shared by the PPO recipe and MB-MF's fine-tuning phase."""
 from __future__ import annotations
 
+import time
+
 import torch
 from tensordict import TensorDictBase
 from torch import nn
@@ -69,7 +71,9 @@ class PPOTrainer:
 
     def update(self, batch: TensorDictBase, steps_so_far: int) -> dict[str, torch.Tensor | float]:
         """Update on ``batch`` (modified: advantages and value targets are written into it); ``steps_so_far``
-        sets the decayed learning rate. Returns the last minibatch's losses and the learning rate."""
+        sets the decayed learning rate. Returns the last minibatch's losses, the learning rate and the minibatch
+        updates per second (``time/updates_per_s``)."""
+        start = time.perf_counter()
         lr = self.learning_rate(steps_so_far)
         for group in self.optim_actor.param_groups:
             group["lr"] = lr
@@ -88,7 +92,8 @@ class PPOTrainer:
                     if epoch < epochs:  # the policy's epochs end first; the value net goes on
                         optim.step()
                     optim.zero_grad()
-        return {"train/loss_objective": out["loss_objective"], "train/loss_critic": out["loss_critic"], "train/lr": lr}
+        return {"train/loss_objective": out["loss_objective"], "train/loss_critic": out["loss_critic"], "train/lr": lr,
+                "time/updates_per_s": self.updates_per_batch / (time.perf_counter() - start)}
 
     def state_dict(self) -> dict:
         return {"optim_actor": self.optim_actor.state_dict(), "optim_critic": self.optim_critic.state_dict()}
