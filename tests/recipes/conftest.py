@@ -4,7 +4,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-import torch
 from hydra import compose, initialize_config_dir
 
 from torchrl_mbrl.bench.config import find_recipes
@@ -58,12 +57,3 @@ def die_after():
     return patch
 
 
-@pytest.fixture
-def one_thread():
-    """Pin torch to one thread for the test: learning tests run beside other work, and the CG and line search
-    of TRPO-based recipes amplify multi-threaded matmuls' last-bit differences into different (if equally good)
-    runs, which would break bitwise resume comparisons."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from torchrl_mbrl.envs.definition import EnvDefinition, Simulator
 from torchrl_mbrl.envs.definition_env import DefinitionEnv
+from torchrl_mbrl.envs.derivatives import LINEARIZATIONS, Linearization, RewardExpansion, linearize, quadratize_reward
 from torchrl_mbrl.envs.episode import GRACE_RULES, Episode
 from torchrl_mbrl.envs.functional import RewardFunction, TerminationFunction
 from torchrl_mbrl.envs.ground_truth import GroundTruthDynamics
@@ -23,6 +24,7 @@ from torchrl_mbrl.envs.transforms import (
 
 __all__ = [
     "GRACE_RULES",
+    "LINEARIZATIONS",
     "NOISE_DISTRIBUTIONS",
     "REWARD_OBSERVATIONS",
     "TERMINATION_HANDLING",
@@ -33,12 +35,16 @@ __all__ = [
     "Episode",
     "GroundTruthDynamics",
     "ImaginedEnv",
+    "Linearization",
     "ObservationNoise",
+    "RewardExpansion",
     "RewardFunction",
     "Simulator",
     "TerminationFunction",
     "TerminationHandling",
     "add_noise",
     "env_state_dict",
+    "linearize",
     "load_env_state_dict",
+    "quadratize_reward",
 ]

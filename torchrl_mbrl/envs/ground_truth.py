@@ -72,6 +72,12 @@ class GroundTruthDynamics(TensorDictModuleBase):
             nxt = self.simulator.predict(obs, act)
         return nxt.reshape(*lead, d.observation_dim)
 
+    @property
+    def differentiable(self) -> bool:
+        """Whether :meth:`predict` is torch all the way (classic control), so autograd gives its Jacobians;
+        MuJoCo runs in C and needs finite differences."""
+        return not hasattr(self.simulator, "predict_numpy")
+
     def distinct_particles(self, num_particles: int) -> torch.Tensor:
         """The simulator is deterministic: particles of one candidate all repeat the first (see
         :meth:`~torchrl_mbrl.modules.EnsembleWorldModel.distinct_particles` for the contract)."""

@@ -1,0 +1,260 @@
+"""iLQG as a model-predictive controller: iterative LQR through a dynamics model's derivatives.
+
+At every env step each of ``num_trajectories`` candidate action sequences is improved by ``iterations``
+rounds of: linearise the dynamics and quadratise the cost along the candidate, a damped Riccati backward
+pass, and a closed-loop forward pass with backtracking line search. The lowest-cost candidate's first action
+is executed; the candidates are kept, shifted by one step, for the next env step, and redrawn uniformly at an
+episode start. The model is anything with ``predict(observation, action)``: the true simulator (MBBL's
+setting) or a learned ensemble (differentiated by autograd).
+"""
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from typing import Callable
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+
+from torchrl_mbrl.envs.derivatives import linearization_method, linearize, model_dtype, quadratize_reward
+from torchrl_mbrl.planners.lqr import DampingSchedule, closed_loop_rollout, line_search, lqr_backward
+from torchrl_mbrl.planners.mpc import _same_device
+
+__all__ = ["ILQRPlanner"]
+
+PHASES = ("linearize", "quadratize", "backward", "forward")
+
+
+class ILQRPlanner(TensorDictModuleBase):
+    """Plan with iLQG on ``model`` and ``reward``; reads the observation, writes the action (the contract of
+    :class:`~torchrl_mbrl.planners.MPCPlanner`).
+
+    The cost is ``-reward(o_t, a_t)`` per step plus the terminal cost ``-reward(o_H, 0)``; candidate actions
+    are not clipped while planning (the model clips what its simulator clips), the reward is expanded at the
+    candidate's action clipped to the bounds (where a reward that clips its action still has curvature), and
+    the executed action is clipped to the bounds. Defaults are MBBL's ``ilqr_config.py`` with the paper's 10 candidates and
+    the line-search cap of its scripts (10 backtracks).
+
+    Args:
+        model: dynamics with ``predict(observation, action) -> next_observation``.
+        reward: ``r(observation, action) -> (..., 1)`` (or ``(...)``), differentiable (the suite's
+            :class:`~torchrl_mbrl.envs.RewardFunction`).
+        action_spec: a bounded spec: candidates are drawn uniformly within it, actions clipped to it.
+        horizon: planning depth H.
+        iterations: backward/forward rounds per env step.
+        num_trajectories: candidates, each optimised independently (all in one batch).
+        max_backtracks / backtrack_decay / accept_ratio: the line search (:func:`~torchrl_mbrl.planners.lqr.line_search`).
+        damping: the :class:`~torchrl_mbrl.planners.lqr.DampingSchedule`.
+        initial_multiplier: the damping multiplier at an episode start. MBBL's episode reset assigned its
+            initial damping (0.1) to the multiplier (and 1.0, the multiplier's, to the damping, which every
+            plan lowers to 0.1 at once): 0.1 reproduces that; 1.0 is Tassa's rule.
+        backward_budget: Riccati ticks (steps plus restarts) per backward pass; MBBL's loop stopped after 9,
+            so only the last 9 steps of its horizon were optimised. ``None``: the whole horizon.
+        linearization: ``"auto"``, ``"autograd"``, ``"fd"`` or ``"mjd"`` (:func:`~torchrl_mbrl.envs.derivatives.linearize`).
+        fd_eps: the finite-difference step (MBBL: 1e-6).
+        steps_per_pass: line-search step sizes tried per batched rollout (same result; fewer sequential calls).
+        dtype: planning precision; default float64 for a model without parameters (the ground truth, where
+            finite differences need it), else the model's parameter dtype.
+        seed: seeds the candidates' initial draws.
+        observation_key / action_key / is_init_key: the entries read and written (``is_init`` optional: the
+            rows that start an episode get fresh candidates).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl_mbrl.envs import RewardFunction
+        >>> from torchrl_mbrl.suite import env_spec, ground_truth_dynamics, make_env
+        >>> spec = make_env("Pendulum").action_spec
+        >>> planner = ILQRPlanner(ground_truth_dynamics("Pendulum"), RewardFunction(env_spec("Pendulum")), spec,
+        ...                       horizon=5, iterations=2, num_trajectories=3, seed=0)
+        >>> planner(TensorDict(observation=torch.tensor([[1.0, 0.0, 0.0]]), batch_size=[1]))["action"].shape
+        torch.Size([1, 1])
+    """
+
+    def __init__(
+        self,
+        model,
+        reward: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+        action_spec,
+        *,
+        horizon: int = 20,
+        iterations: int = 10,
+        num_trajectories: int = 10,
+        max_backtracks: int = 10,
+        backtrack_decay: float = 5.0,
+        accept_ratio: float = 0.01,
+        damping: DampingSchedule | None = None,
+        initial_multiplier: float = 0.1,
+        backward_budget: int | None = None,
+        linearization: str = "auto",
+        fd_eps: float = 1e-6,
+        steps_per_pass: int = 1,
+        dtype: torch.dtype | None = None,
+        seed: int | None = None,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        is_init_key: NestedKey = "is_init",
+    ):
+        super().__init__()
+        for name, value, low in (("horizon", horizon, 1), ("iterations", iterations, 0), ("num_trajectories", num_trajectories, 1),
+                                 ("max_backtracks", max_backtracks, 1), ("steps_per_pass", steps_per_pass, 1)):
+            if value < low:
+                raise ValueError(f"{name} must be >= {low}, got {value}")
+        if backtrack_decay <= 1 or accept_ratio < 0 or fd_eps <= 0 or initial_multiplier <= 0:
+            raise ValueError(f"need backtrack_decay > 1, accept_ratio >= 0, fd_eps > 0, initial_multiplier > 0; got "
+                             f"{backtrack_decay}, {accept_ratio}, {fd_eps}, {initial_multiplier}")
+        if backward_budget is not None and backward_budget < 1:
+            raise ValueError(f"backward_budget must be >= 1 or None, got {backward_budget}")
+        self.model, self.reward = model, reward
+        self.linearization = linearization_method(model, linearization)  # fails early on an impossible choice
+        spec = action_spec[list(action_spec.keys())[0]] if hasattr(action_spec, "keys") else action_spec
+        if not hasattr(spec, "space") or not hasattr(spec.space, "low"):
+            raise ValueError(f"the planner draws candidates within the action bounds: need a Bounded spec, got {type(spec).__name__}")
+        self.dtype = dtype or model_dtype(model)
+        self.register_buffer("low", spec.space.low.clone().to(dtype))
+        self.register_buffer("high", spec.space.high.clone().to(dtype))
+        self.action_dim = self.low.shape[-1]
+        self.horizon, self.iterations, self.num_trajectories = horizon, iterations, num_trajectories
+        self.max_backtracks, self.backtrack_decay, self.accept_ratio = max_backtracks, backtrack_decay, accept_ratio
+        self.damping = damping or DampingSchedule()
+        self.initial_multiplier, self.backward_budget = initial_multiplier, backward_budget
+        self.fd_eps, self.steps_per_pass = fd_eps, steps_per_pass
+        self.generator = None
+        if seed is not None:
+            self.generator = torch.Generator(device=self.low.device)
+            self.generator.manual_seed(seed)
+        self._actions: torch.Tensor | None = None  # (B, N, H, A) candidates, kept between env steps
+        self._mu: torch.Tensor | None = None  # (B, N) damping and its multiplier
+        self._multiplier: torch.Tensor | None = None
+        self.timings: dict[str, float] = defaultdict(float)  # seconds per phase since the last reset_timings()
+        self.accepted_steps = 0  # line searches that moved a candidate, of attempted_steps
+        self.attempted_steps = 0
+        self.in_keys = [observation_key, is_init_key]
+        self.out_keys = [action_key]
+
+    # ---- state ------------------------------------------------------------------------------------------
+    def get_extra_state(self) -> dict:
+        return {
+            "generator": None if self.generator is None else self.generator.get_state(),
+            "device": None if self.generator is None else str(self.generator.device),
+            "actions": self._actions, "mu": self._mu, "multiplier": self._multiplier,
+        }
+
+    def set_extra_state(self, state: dict) -> None:
+        if state["generator"] is not None and self.generator is not None:
+            saved = torch.device(state["device"])
+            if not _same_device(self.generator.device, saved):
+                self.generator = torch.Generator(device=saved)
+            self.generator.set_state(state["generator"])
+        self._actions, self._mu, self._multiplier = state["actions"], state["mu"], state["multiplier"]
+
+    def reset(self) -> None:
+        """Forget the candidates (a new episode for every row)."""
+        self._actions = self._mu = self._multiplier = None
+
+    def reset_timings(self) -> dict[str, float]:
+        """The seconds spent per phase (``linearize``, ``quadratize``, ``backward``, ``forward``) since the
+        last call, and start counting afresh."""
+        out = {phase: self.timings.get(phase, 0.0) for phase in PHASES}
+        self.timings = defaultdict(float)
+        return out
+
+    def _draw(self, shape: tuple[int, ...], device) -> torch.Tensor:
+        gen = self.generator
+        if gen is not None and not _same_device(gen.device, torch.device(device)):
+            seed = int(torch.randint(2**62, (), generator=gen, device=gen.device))
+            self.generator = gen = torch.Generator(device=device)
+            gen.manual_seed(seed)
+        noise = torch.rand(*shape, self.horizon, self.action_dim, generator=gen, device=device, dtype=self.dtype)
+        return self.low + (self.high - self.low) * noise
+
+    def _candidates(self, batch: int, new_episode: torch.Tensor | None, device) -> torch.Tensor:
+        """The warm-started candidates ``(batch, N, H, A)``: shifted by one step (the first action wraps to the
+        end, as MBBL's ``np.roll``), fresh draws for new episodes; also prepares the damping state."""
+        n = self.num_trajectories
+        fresh_mu = torch.full((batch, n), self.damping.initial, dtype=self.dtype, device=device)
+        fresh_mult = torch.full((batch, n), self.initial_multiplier, dtype=self.dtype, device=device)
+        if self._actions is None or self._actions.shape[0] != batch:
+            actions, mu, mult = self._draw((batch, n), device), fresh_mu, fresh_mult
+        else:
+            actions = torch.roll(self._actions.to(device), -1, dims=-2)
+            mu, mult = self._mu.to(device), self._multiplier.to(device)
+            if new_episode is not None and bool(new_episode.any()):
+                rows = new_episode.reshape(batch).to(device)
+                actions = torch.where(rows[:, None, None, None], self._draw((batch, n), device), actions)
+                mu, mult = torch.where(rows[:, None], fresh_mu, mu), torch.where(rows[:, None], fresh_mult, mult)
+        self._mu, self._multiplier = torch.clamp(mu, max=self.damping.initial), mult
+        return actions
+
+    # ---- the cost ---------------------------------------------------------------------------------------
+    def _transition(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        nxt = self.model.predict(obs, act).to(self.dtype)
+        return nxt, -self.reward(obs, act).reshape(obs.shape[0]).to(self.dtype)
+
+    def _terminal_cost(self, obs: torch.Tensor) -> torch.Tensor:
+        zero = torch.zeros(obs.shape[0], self.action_dim, dtype=obs.dtype, device=obs.device)
+        return -self.reward(obs, zero).reshape(obs.shape[0]).to(self.dtype)
+
+    def _tick(self, phase: str, start: float) -> float:
+        now = time.perf_counter()
+        self.timings[phase] += now - start
+        return now
+
+    # ---- planning ---------------------------------------------------------------------------------------
+    @torch.no_grad()
+    def plan(self, observation: torch.Tensor, *, new_episode: torch.Tensor | None = None) -> torch.Tensor:
+        """The best candidate's action sequence ``(*B, H, A)`` for observations ``(*B, D)`` (updates the
+        warm start); ``new_episode`` (bool, ``(*B,)``) marks rows that get fresh candidates."""
+        lead, d = observation.shape[:-1], observation.shape[-1]
+        batch, n, h, a = int(torch.Size(lead).numel()), self.num_trajectories, self.horizon, self.action_dim
+        device = observation.device
+        start = time.perf_counter()
+        u = self._candidates(batch, new_episode, device).reshape(batch * n, h, a)
+        mu, mult = self._mu.reshape(-1), self._multiplier.reshape(-1)
+        x0 = observation.reshape(batch, 1, d).to(self.dtype).expand(batch, n, d).reshape(batch * n, 1, d)
+        rows = batch * n
+        # the nominal trajectories of the shifted candidates
+        x, u, cost = closed_loop_rollout(self._transition, self._terminal_cost, x0.expand(rows, h + 1, d), u,
+                                         torch.zeros(rows, h, a, d, dtype=self.dtype, device=device),
+                                         torch.zeros(rows, h, a, dtype=self.dtype, device=device),
+                                         torch.zeros(rows, dtype=self.dtype, device=device))
+        start = self._tick("forward", start)
+        for _ in range(self.iterations):
+            lin = linearize(self.model, x[:, :h], u, method=self.linearization, eps=self.fd_eps)
+            start = self._tick("linearize", start)
+            with torch.enable_grad():
+                # expanded at the nearest in-bounds action: a reward that clips its action (Pendulum's torque)
+                # is flat outside the bounds, which leaves the Riccati pass no action curvature
+                step = quadratize_reward(self.reward, x[:, :h], torch.maximum(torch.minimum(u, self.high), self.low))
+                final = quadratize_reward(self.reward, x[:, h], torch.zeros(rows, a, dtype=self.dtype, device=device))
+            start = self._tick("quadratize", start)
+            solution = lqr_backward(
+                lin.fx.to(self.dtype), lin.fu.to(self.dtype),
+                -torch.cat([step.rx, final.rx.unsqueeze(1)], 1), -step.ru,
+                -torch.cat([step.rxx, final.rxx.unsqueeze(1)], 1), -step.ruu, -step.rux,
+                damping=mu, multiplier=mult, schedule=self.damping, step_budget=self.backward_budget,
+            )
+            start = self._tick("backward", start)
+            x, u, cost, accepted = line_search(
+                self._transition, self._terminal_cost, x, u, cost, solution, max_backtracks=self.max_backtracks,
+                decay=self.backtrack_decay, accept_ratio=self.accept_ratio, steps_per_pass=self.steps_per_pass,
+            )
+            mu, mult = self.damping.update(solution.damping, solution.multiplier, accepted)
+            self.accepted_steps += int(accepted.sum())
+            self.attempted_steps += rows
+            start = self._tick("forward", start)
+        self._mu, self._multiplier = mu.reshape(batch, n), mult.reshape(batch, n)
+        self._actions = u.reshape(batch, n, h, a)
+        best = cost.sum(-1).reshape(batch, n).nan_to_num(nan=float("inf")).argmin(-1)
+        return self._actions[torch.arange(batch, device=device), best].reshape(*lead, h, a)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        observation_key, is_init_key = self.in_keys
+        observation = tensordict.get(observation_key)
+        is_init = tensordict.get(is_init_key, None)
+        new_episode = None if is_init is None else is_init.reshape(observation.shape[:-1])
+        action = self.plan(observation, new_episode=new_episode)[..., 0, :]
+        action = torch.maximum(torch.minimum(action, self.high), self.low)
+        tensordict.set(self.out_keys[0], action.to(observation.dtype))
+        return tensordict
