@@ -8,7 +8,8 @@ against the simulator's env-steps/s on the same batch (one ``predict`` call of 2
 cost 1 + D + A rows per pair.
 
     python benchmarks/ilqg_step.py                                   # Pendulum InvertedPendulum HalfCheetah Ant
-    python benchmarks/ilqg_step.py --envs Humanoid-ET --steps 1 --iterations 1
+    python benchmarks/ilqg_step.py --envs HalfCheetah Ant --steps-per-pass 2     # the recipe's MuJoCo setting
+    python benchmarks/ilqg_step.py --envs Humanoid-ET --pairs 20 --throughput-only
 """
 from __future__ import annotations
 
@@ -68,12 +69,14 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=200, help="(x, u) pairs per linearisation (10 x 20)")
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--throughput-only", action="store_true", help="skip the env steps (Humanoid-ET: minutes each)")
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
     print(f"torch threads {torch.get_num_threads()}, MuJoCo threads {args.threads}\n")
-    print(markdown_table(["env", "derivatives", "s / env step", *(f"{p} s" for p in PHASES)],
-                         [step_split(name, args) for name in args.envs]))
-    print()
+    if not args.throughput_only:
+        print(markdown_table(["env", "derivatives", "s / env step", *(f"{p} s" for p in PHASES)],
+                             [step_split(name, args) for name in args.envs]))
+        print()
     print(markdown_table(["env", "method", "pairs/s", "simulator env-steps/s", "ratio"],
                          [row for name in args.envs for row in throughput(name, args)]))
 

@@ -94,16 +94,39 @@ def test_an_indefinite_candidate_is_damped_alone_and_a_step_budget_stops_the_pas
     luu[0] = -50 * torch.eye(2, dtype=F64)  # candidate 0: Quu indefinite until damped
     both = lqr_backward(fx, fu, lx, lu, lxx, luu, lux, damping=0.1)
     alone = lqr_backward(fx[1:], fu[1:], lx[1:], lu[1:], lxx[1:], luu[1:], lux[1:], damping=0.1)
-    assert both.damping[0] > 0.1 and both.damping[1] == 0.1
+    assert both.damping[0] > 0.1 and both.damping[1] == 0.1 and both.solved.all()
     torch.testing.assert_close(both.K[1], alone.K[0])
     torch.testing.assert_close(both.k[1], alone.k[0])
+    # after its restarts candidate 0 holds the controller of a clean pass at its final damping
+    again = lqr_backward(fx[:1], fu[:1], lx[:1], lu[:1], lxx[:1], luu[:1], lux[:1], damping=both.damping[:1])
+    assert again.damping[0] == both.damping[0]
+    torch.testing.assert_close(both.K[0], again.K[0])
     # a budget of 3 ticks: only the last 3 steps get a controller, and the pass reports it unsolved
     short = lqr_backward(fx[1:], fu[1:], lx[1:], lu[1:], lxx[1:], luu[1:], lux[1:], damping=0.1, step_budget=3)
     assert not short.solved.any()
     assert (short.k[0, :3] == 0).all() and (short.k[0, 3:] != 0).any()
     torch.testing.assert_close(short.k[0, 3:], alone.k[0, 3:])
+    # restarts count in the budget: a horizon plus one tick solves candidate 1, not the restarted candidate 0
+    tight = lqr_backward(fx, fu, lx, lu, lxx, luu, lux, damping=0.1, step_budget=u.shape[1] + 1)
+    assert tight.solved.tolist() == [False, True]
     with pytest.raises(ValueError, match="lux: expected shape"):
         lqr_backward(fx, fu, lx, lu, lxx, luu, lux[:, :-1])
+
+
+def test_a_candidate_gives_up_past_the_maximum_damping_or_when_it_cannot_grow():
+    A, B, Q, R, Qf, x0, u = _lq_problem(n=2)
+    transition, terminal = _quadratic_cost(Q, R, Qf, LinearModel(A, B))
+    x, u, _ = _nominal(transition, terminal, x0, u)
+    fx, fu, lx, lu, lxx, luu, lux = _expansion(A, B, Q, R, Qf, x, u)
+    luu = luu.clone()
+    luu[0] = -1e6 * torch.eye(2, dtype=F64)
+    capped = lqr_backward(fx, fu, lx, lu, lxx, luu, lux, damping=0.1,
+                          schedule=DampingSchedule(initial=0.1, minimum=1e-3, maximum=10.0))
+    assert capped.solved.tolist() == [False, True] and capped.damping[0] > 10
+    assert (capped.K[0] == 0).all() and (capped.k[0] == 0).all() and capped.expected_linear[0] == 0
+    # a zero damping with a zero floor cannot grow: the candidate gives up instead of looping
+    stuck = lqr_backward(fx, fu, lx, lu, lxx, luu, lux, damping=0.0, schedule=DampingSchedule(initial=0.0, minimum=0.0))
+    assert stuck.solved.tolist() == [False, True] and (stuck.k[0] == 0).all()
 
 
 def test_damping_schedule_follows_the_multiplier_rule():
@@ -130,10 +153,25 @@ def test_the_line_search_rejects_a_step_that_does_not_improve():
     torch.testing.assert_close(new_u[0], u[0])
     torch.testing.assert_close(new_cost[0], cost[0])
     assert (new_cost[1:].sum(-1) < cost[1:].sum(-1)).all()
-    # trying several step sizes per rollout gives the same answer
-    batched = line_search(transition, terminal, x, u, cost, solution, max_backtracks=3, steps_per_pass=3)
-    for mine, theirs in zip(batched, (new_x, new_u, new_cost, accepted)):
-        torch.testing.assert_close(mine, theirs)
+
+
+@pytest.mark.parametrize("steps_per_pass", [1, 2, 5])
+def test_the_line_search_keeps_the_first_accepted_step_size(steps_per_pass):
+    """A step 30 times too long: on an LQ problem the cost falls only for alpha < 2/30, so alpha = 1 and 1/5
+    are rejected and 1/25 (the third, past a chunk boundary when two are tried per pass) is kept, although
+    1/125 would also be accepted."""
+    A, B, Q, R, Qf, x0, u = _lq_problem(n=2)
+    transition, terminal = _quadratic_cost(Q, R, Qf, LinearModel(A, B))
+    x, u, cost = _nominal(transition, terminal, x0, u)
+    solution = lqr_backward(*_expansion(A, B, Q, R, Qf, x, u), damping=0.0)
+    optimum = _lq_optimum(A, B, Q, R, Qf, x0, u.shape[1])
+    solution.k *= 30
+    solution.expected_linear *= 30
+    solution.expected_quadratic *= 900
+    _, new_u, _, accepted = line_search(transition, terminal, x, u, cost, solution, max_backtracks=5,
+                                        steps_per_pass=steps_per_pass)
+    assert accepted.all()
+    torch.testing.assert_close(new_u, u + 1.2 * (optimum - u))  # alpha = 1/25: 30/25 of the optimal step
 
 
 def _lq_planner(A, B, Q, R, Qf, **kwargs):
@@ -154,13 +192,17 @@ def test_the_planner_reaches_the_lq_optimum_in_one_undamped_iteration():
 
 def test_the_warm_start_shifts_and_episode_starts_redraw():
     A, B, Q, R, _, x0, _ = _lq_problem(n=2)
-    planner = _lq_planner(A, B, Q, R, Q, horizon=5, iterations=0, num_trajectories=4, seed=0)
+    planner = _lq_planner(A, B, Q, R, Q, horizon=5, iterations=0, num_trajectories=4, seed=0, initial_multiplier=0.1)
     planner.plan(x0)
     first = planner._actions.clone()
+    planner._mu.fill_(7.0)  # as if line searches had failed: each plan starts from at most the initial damping
+    planner._multiplier.fill_(2.56)
     planner.plan(x0, new_episode=torch.tensor([False, True]))
     torch.testing.assert_close(planner._actions[0], torch.roll(first[0], -1, dims=-2))  # the first action wraps
     assert not torch.allclose(planner._actions[1], torch.roll(first[1], -1, dims=-2))
     assert (planner._actions[1].abs() <= 100).all()
+    assert (planner._mu == 0.1).all()
+    assert planner._multiplier[0].tolist() == [2.56] * 4 and planner._multiplier[1].tolist() == [0.1] * 4
     planner.reset()
     assert planner._actions is None
 
@@ -177,6 +219,9 @@ def test_planner_state_round_trips_and_writes_clipped_actions():
     twin = build()
     twin.load_state_dict(saved)
     torch.testing.assert_close(twin(td.clone())["action"], expected)
+    # the candidates' generator travels too: an episode start redraws the same candidates
+    fresh = td.clone().set("is_init", torch.ones(1, 1, dtype=torch.bool))
+    torch.testing.assert_close(twin(fresh.clone())["action"], planner(fresh.clone())["action"])
     assert expected.dtype == torch.float32 and expected.abs().max() <= 1
     assert set(twin.reset_timings()) == {"linearize", "quadratize", "backward", "forward"}
     with pytest.raises(ValueError, match="num_trajectories must be >= 1"):
@@ -204,14 +249,15 @@ def _episode_returns(name, seeds, steps, **kwargs) -> list[float]:
 
 @pytest.mark.usefixtures("one_thread")
 def test_ilqg_swings_up_pendulum_with_exact_derivatives():
-    # MBBL's settings; paper 160.8. Calibration (3 seeds): see recipes/README.md
+    # MBBL's settings; paper 160.8 +- 29.8. Calibration, these seeds: 166.2, 199.9, 167.3 (median 167.3)
     returns = _episode_returns("Pendulum", [0, 1, 2], 200, steps_per_pass=10)
     assert sorted(returns)[1] > 140, returns
 
 
 @pytest.mark.usefixtures("one_thread")
 def test_ilqg_balances_inverted_pendulum_with_finite_differences():
-    # a cut-down planner (depth 10, 5 iterations, 5 candidates) on MBBL's finite differences; paper -0.0
+    # a cut-down planner (depth 10, 5 iterations, 5 candidates) on MBBL's finite differences; paper -0.0.
+    # Calibration, these seeds: -0.0, -0.0, -0.0 (a fallen pole scores about -80 to -180 per episode)
     returns = _episode_returns("InvertedPendulum", [0, 1, 2], 100, horizon=10, iterations=5, num_trajectories=5,
                                steps_per_pass=10, linearization="fd")
     assert min(returns) > -1.0, returns

@@ -27,6 +27,9 @@ def test_the_defaults_are_mbbls(recipe_config):
     assert (cfg.horizon, cfg.iterations, cfg.num_trajectories, cfg.max_backtracks) == (20, 10, 10, 10)
     assert (cfg.damping, cfg.min_damping, cfg.max_damping, cfg.damping_factor) == (0.1, 1e-3, 1e10, 1.6)
     assert (cfg.backtrack_decay, cfg.accept_ratio, cfg.fd_eps, cfg.model) == (5.0, 0.01, 1e-6, "ground_truth")
+    assert cfg.initial_multiplier == 0.1  # MBBL's episode reset, in effect
+    # ours (recipes/README.md, deviations): the whole horizon, step sizes tried ten at a time
+    assert (cfg.backward_budget, cfg.steps_per_pass) == (None, 10)
     ip = recipe_config("ilqg", ["run_dir=/tmp/unused", "env=InvertedPendulum"])
     assert (ip.total_steps, ip.frames_per_batch) == (2000, 100)  # MBBL's ilqr.sh
 
@@ -49,10 +52,12 @@ def test_smoke_on_a_learned_ensemble(run_recipe, tmp_path, one_thread):
 
 
 def test_a_killed_run_resumes_exactly(run_recipe, tmp_path, monkeypatch, die_after, one_thread):
-    common = ["env=Reacher", *TINY, "total_steps=150"]
+    # 200-step episodes, checkpoints every 50 steps: the run resumes inside an episode, with its candidates
+    common = ["env=MountainCar", *TINY, "total_steps=250"]
     straight = run_recipe("ilqg", *common, run_dir=tmp_path / "straight")
+    assert len(straight.episode_returns) == 1
     with monkeypatch.context() as patch:
-        die_after(patch, 100)  # killed after the checkpoint at 50: the steps since are redone
+        die_after(patch, 200)  # killed after the checkpoint at 150, inside the first episode: the steps since are redone
         with pytest.raises(KeyboardInterrupt):
             run_recipe("ilqg", *common, run_dir=tmp_path / "killed")
     resumed = run_recipe("ilqg", *common, "resume=true", run_dir=tmp_path / "killed")

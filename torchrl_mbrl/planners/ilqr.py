@@ -20,7 +20,7 @@ from tensordict.utils import NestedKey
 
 from torchrl_mbrl.envs.derivatives import linearization_method, linearize, model_dtype, quadratize_reward
 from torchrl_mbrl.planners.lqr import DampingSchedule, closed_loop_rollout, line_search, lqr_backward
-from torchrl_mbrl.planners.mpc import _same_device
+from torchrl_mbrl.planners.mpc import _same_device, act_first_step
 
 __all__ = ["ILQRPlanner"]
 
@@ -112,8 +112,8 @@ class ILQRPlanner(TensorDictModuleBase):
         if not hasattr(spec, "space") or not hasattr(spec.space, "low"):
             raise ValueError(f"the planner draws candidates within the action bounds: need a Bounded spec, got {type(spec).__name__}")
         self.dtype = dtype or model_dtype(model)
-        self.register_buffer("low", spec.space.low.clone().to(dtype))
-        self.register_buffer("high", spec.space.high.clone().to(dtype))
+        self.register_buffer("low", spec.space.low.clone().to(self.dtype))
+        self.register_buffer("high", spec.space.high.clone().to(self.dtype))
         self.action_dim = self.low.shape[-1]
         self.horizon, self.iterations, self.num_trajectories = horizon, iterations, num_trajectories
         self.max_backtracks, self.backtrack_decay, self.accept_ratio = max_backtracks, backtrack_decay, accept_ratio
@@ -142,9 +142,9 @@ class ILQRPlanner(TensorDictModuleBase):
         }
 
     def set_extra_state(self, state: dict) -> None:
-        if state["generator"] is not None and self.generator is not None:
+        if state["generator"] is not None:  # a seeded checkpoint makes the planner seeded
             saved = torch.device(state["device"])
-            if not _same_device(self.generator.device, saved):
+            if self.generator is None or not _same_device(self.generator.device, saved):
                 self.generator = torch.Generator(device=saved)
             self.generator.set_state(state["generator"])
         self._actions, self._mu, self._multiplier = state["actions"], state["mu"], state["multiplier"]
@@ -250,11 +250,4 @@ class ILQRPlanner(TensorDictModuleBase):
         return self._actions[torch.arange(batch, device=device), best].reshape(*lead, h, a)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        observation_key, is_init_key = self.in_keys
-        observation = tensordict.get(observation_key)
-        is_init = tensordict.get(is_init_key, None)
-        new_episode = None if is_init is None else is_init.reshape(observation.shape[:-1])
-        action = self.plan(observation, new_episode=new_episode)[..., 0, :]
-        action = torch.maximum(torch.minimum(action, self.high), self.low)
-        tensordict.set(self.out_keys[0], action.to(observation.dtype))
-        return tensordict
+        return act_first_step(self, tensordict)

@@ -68,7 +68,8 @@ class LQRSolution:
 
     Attributes:
         K / k: feedback gains ``(N, H, A, D)`` and open-loop steps ``(N, H, A)``; zero at the steps the pass
-            did not reach (a candidate that gave up, or a step budget shorter than the horizon).
+            never reached (a step budget shorter than the horizon) and everywhere for a candidate that gave up;
+            a step reached only before a restart keeps the abandoned pass's gains (as MBBL's loop).
         expected_linear / expected_quadratic: ``dJ1 = sum_t k'Qu`` and ``dJ2 = sum_t k'Quu k / 2``, ``(N,)``.
         damping / multiplier: the candidates' ``mu`` and multiplier after the pass's increases.
         solved: ``(N,)`` whether every step of the horizon got a controller.
@@ -105,7 +106,7 @@ def lqr_backward(
 
     A candidate whose damped ``Quu`` is not positive definite (its Cholesky fails) raises its damping with
     ``schedule`` and restarts from the last step, the others carry on; a candidate whose damping passes
-    ``schedule.maximum`` gives up. ``step_budget`` caps the loop's ticks (steps solved plus restarts) per
+    ``schedule.maximum`` (or cannot grow: a zero damping with a zero floor) gives up. ``step_budget`` caps the loop's ticks (steps solved plus restarts) per
     candidate: MBBL's loop stopped after 9 ticks, so only the last 9 steps of its horizon got a controller.
 
     Args:
@@ -142,6 +143,7 @@ def lqr_backward(
     pos = torch.full((n,), horizon - 1, dtype=torch.long, device=fu.device)
     ticks = torch.zeros(n, dtype=torch.long, device=fu.device)
     done = torch.zeros(n, dtype=torch.bool, device=fu.device)
+    abandoned = torch.zeros_like(done)
     while not bool(done.all()):
         # every unfinished candidate advances one tick at its own time step
         live = rows[~done]
@@ -153,9 +155,12 @@ def lqr_backward(
         chol, info = torch.linalg.cholesky_ex(quu + mu[live, None, None] * (_t(f_u) @ f_u))
         ok = info == 0
         fail_rows, ok_rows = live[~ok], live[ok]
+        stuck = torch.zeros_like(done)
         if len(fail_rows):  # not positive definite: more damping, and start the pass again
-            mu[fail_rows], mult[fail_rows] = schedule.increase(mu[fail_rows], mult[fail_rows])
+            before = mu[fail_rows]
+            mu[fail_rows], mult[fail_rows] = schedule.increase(before, mult[fail_rows])
             pos[fail_rows] = horizon - 1
+            stuck[fail_rows] = mu[fail_rows] <= before  # a zero floor cannot grow: give up rather than loop
         if len(ok_rows):
             t, f_x, f_u, vxx, fu_vxx, quu, chol = t[ok], f_x[ok], f_u[ok], vxx[ok], fu_vxx[ok], quu[ok], chol[ok]
             vx = v_x[ok_rows, t + 1]
@@ -175,9 +180,11 @@ def lqr_backward(
             pos[ok_rows] = t - 1
         ticks[live] += 1
         out_of_budget = (ticks >= step_budget) if step_budget is not None else torch.zeros_like(done)
-        done = done | (pos < 0) | out_of_budget | (mu > schedule.maximum)
+        gave_up = (mu > schedule.maximum) | stuck
+        done = done | (pos < 0) | out_of_budget | gave_up
+        abandoned = abandoned | gave_up
     solved = pos < 0
-    gave_up = mu > schedule.maximum
+    gave_up = abandoned & ~solved
     K[gave_up], k[gave_up] = 0.0, 0.0  # its partial controller came from a pass it abandoned
     dj1 = (k * q_u).sum((-1, -2))
     dj2 = 0.5 * (k.unsqueeze(-2) @ q_uu @ k.unsqueeze(-1)).squeeze(-1).squeeze(-1).sum(-1)

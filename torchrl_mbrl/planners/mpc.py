@@ -177,10 +177,17 @@ class MPCPlanner(TensorDictModuleBase):
         return solution
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        observation_key, is_init_key = self.in_keys
-        observation = tensordict.get(observation_key)
-        is_init = tensordict.get(is_init_key, None)
-        new_episode = None if is_init is None else is_init.reshape(observation.shape[:-1])
-        action = self.plan(observation, new_episode=new_episode)[..., 0, :]
-        tensordict.set(self.out_keys[0], torch.maximum(torch.minimum(action, self.high), self.low))
-        return tensordict
+        return act_first_step(self, tensordict)
+
+
+def act_first_step(planner, tensordict: TensorDictBase) -> TensorDictBase:
+    """The MPC contract shared by the planners: plan from ``in_keys`` (observation, optional ``is_init``),
+    write the plan's first action, clipped to ``planner.low`` / ``planner.high``, in the observation's dtype."""
+    observation_key, is_init_key = planner.in_keys
+    observation = tensordict.get(observation_key)
+    is_init = tensordict.get(is_init_key, None)
+    new_episode = None if is_init is None else is_init.reshape(observation.shape[:-1])
+    action = planner.plan(observation, new_episode=new_episode)[..., 0, :]
+    action = torch.maximum(torch.minimum(action, planner.high), planner.low)
+    tensordict.set(planner.out_keys[0], action.to(observation.dtype))
+    return tensordict
