@@ -106,8 +106,9 @@ def lqr_backward(
 
     A candidate whose damped ``Quu`` is not positive definite (its Cholesky fails) raises its damping with
     ``schedule`` and restarts from the last step, the others carry on; a candidate whose damping passes
-    ``schedule.maximum`` (or cannot grow: a zero damping with a zero floor) gives up. ``step_budget`` caps the loop's ticks (steps solved plus restarts) per
-    candidate: MBBL's loop stopped after 9 ticks, so only the last 9 steps of its horizon got a controller.
+    ``schedule.maximum`` (or cannot grow: a zero damping with a zero floor) gives up. ``step_budget`` caps
+    the loop's ticks (steps solved plus restarts) per candidate: MBBL's loop stopped after 9 ticks, so only
+    the last 9 steps of its horizon got a controller.
 
     Args:
         damping / multiplier: ``mu`` and the schedule's multiplier per candidate (or one value).
