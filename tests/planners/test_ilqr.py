@@ -85,12 +85,17 @@ def test_one_undamped_full_step_is_the_closed_form_lq_optimum():
     assert solution.solved.all()
 
 
-def test_an_indefinite_candidate_is_damped_alone_and_a_step_budget_stops_the_pass():
+def _two_candidate_expansion():
+    """The LQ problem's expansion around two nominal trajectories, ``luu`` a copy the test may spoil."""
     A, B, Q, R, Qf, x0, u = _lq_problem(n=2)
     transition, terminal = _quadratic_cost(Q, R, Qf, LinearModel(A, B))
     x, u, _ = _nominal(transition, terminal, x0, u)
     fx, fu, lx, lu, lxx, luu, lux = _expansion(A, B, Q, R, Qf, x, u)
-    luu = luu.clone()
+    return u, (fx, fu, lx, lu, lxx, luu.clone(), lux)
+
+
+def test_an_indefinite_candidate_is_damped_alone_and_a_step_budget_stops_the_pass():
+    u, (fx, fu, lx, lu, lxx, luu, lux) = _two_candidate_expansion()
     luu[0] = -50 * torch.eye(2, dtype=F64)  # candidate 0: Quu indefinite until damped
     both = lqr_backward(fx, fu, lx, lu, lxx, luu, lux, damping=0.1)
     alone = lqr_backward(fx[1:], fu[1:], lx[1:], lu[1:], lxx[1:], luu[1:], lux[1:], damping=0.1)
@@ -114,11 +119,7 @@ def test_an_indefinite_candidate_is_damped_alone_and_a_step_budget_stops_the_pas
 
 
 def test_a_candidate_gives_up_past_the_maximum_damping_or_when_it_cannot_grow():
-    A, B, Q, R, Qf, x0, u = _lq_problem(n=2)
-    transition, terminal = _quadratic_cost(Q, R, Qf, LinearModel(A, B))
-    x, u, _ = _nominal(transition, terminal, x0, u)
-    fx, fu, lx, lu, lxx, luu, lux = _expansion(A, B, Q, R, Qf, x, u)
-    luu = luu.clone()
+    u, (fx, fu, lx, lu, lxx, luu, lux) = _two_candidate_expansion()
     luu[0] = -1e6 * torch.eye(2, dtype=F64)
     capped = lqr_backward(fx, fu, lx, lu, lxx, luu, lux, damping=0.1,
                           schedule=DampingSchedule(initial=0.1, minimum=1e-3, maximum=10.0))

@@ -20,7 +20,7 @@ from tensordict.utils import NestedKey
 
 from torchrl_mbrl.envs.derivatives import linearization_method, linearize, model_dtype, quadratize_reward
 from torchrl_mbrl.planners.lqr import DampingSchedule, closed_loop_rollout, line_search, lqr_backward
-from torchrl_mbrl.planners.mpc import _same_device, act_first_step
+from torchrl_mbrl.planners.mpc import _same_device, act_first_step, generator_on
 
 __all__ = ["ILQRPlanner"]
 
@@ -161,12 +161,8 @@ class ILQRPlanner(TensorDictModuleBase):
         return out
 
     def _draw(self, shape: tuple[int, ...], device) -> torch.Tensor:
-        gen = self.generator
-        if gen is not None and not _same_device(gen.device, torch.device(device)):
-            seed = int(torch.randint(2**62, (), generator=gen, device=gen.device))
-            self.generator = gen = torch.Generator(device=device)
-            gen.manual_seed(seed)
-        noise = torch.rand(*shape, self.horizon, self.action_dim, generator=gen, device=device, dtype=self.dtype)
+        self.generator = generator_on(self.generator, device)
+        noise = torch.rand(*shape, self.horizon, self.action_dim, generator=self.generator, device=device, dtype=self.dtype)
         return self.low + (self.high - self.low) * noise
 
     def _candidates(self, batch: int, new_episode: torch.Tensor | None, device) -> torch.Tensor:

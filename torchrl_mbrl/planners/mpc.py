@@ -18,6 +18,16 @@ def _same_device(a: torch.device, b: torch.device) -> bool:
     return a.type == b.type and (a.index or 0) == (b.index or 0)  # "cuda" is "cuda:0"
 
 
+def generator_on(generator: torch.Generator | None, device: torch.device | str) -> torch.Generator | None:
+    """A planner's generator on ``device``: itself, or a new one there re-seeded from its own stream (so still
+    reproducible) when the planner plans on another device than it was built for."""
+    if generator is not None and not _same_device(generator.device, torch.device(device)):
+        seed = int(torch.randint(2**62, (), generator=generator, device=generator.device))
+        generator = torch.Generator(device=device)
+        generator.manual_seed(seed)
+    return generator
+
+
 class MPCPlanner(TensorDictModuleBase):
     """Plan ``horizon`` steps on an :class:`~torchrl_mbrl.envs.ImaginedEnv` and act with the first action.
 
@@ -108,12 +118,7 @@ class MPCPlanner(TensorDictModuleBase):
         self._previous = state["previous"]
 
     def _generator_on(self, device: torch.device) -> torch.Generator | None:
-        """The planner's generator on ``device``: moved there (re-seeded from its own stream, so still
-        reproducible) when the planner plans on another device than it was built for."""
-        if self.generator is not None and not _same_device(self.generator.device, torch.device(device)):
-            seed = int(torch.randint(2**62, (), generator=self.generator, device=self.generator.device))
-            self.generator = torch.Generator(device=device)
-            self.generator.manual_seed(seed)
+        self.generator = generator_on(self.generator, device)
         return self.generator
 
     def reset(self) -> None:
