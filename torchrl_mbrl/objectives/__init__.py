@@ -2,9 +2,10 @@
 from __future__ import annotations
 
 from torchrl_mbrl.objectives.dynamics import DynamicsLoss, MultiStepDynamicsLoss
+from torchrl_mbrl.objectives.guided_policy import GuidedPolicyLoss
 from torchrl_mbrl.objectives.maml import MAMLTRPOLoss
 from torchrl_mbrl.objectives.natural_gradient import conjugate_gradient, fisher_vector_product, natural_gradient_step
 from torchrl_mbrl.objectives.trpo import TRPOLoss
 
-__all__ = ["DynamicsLoss", "MAMLTRPOLoss", "MultiStepDynamicsLoss", "TRPOLoss", "conjugate_gradient", "fisher_vector_product",
+__all__ = ["DynamicsLoss", "GuidedPolicyLoss", "MAMLTRPOLoss", "MultiStepDynamicsLoss", "TRPOLoss", "conjugate_gradient", "fisher_vector_product",
            "natural_gradient_step"]

@@ -1,5 +1,5 @@
 """Batched LQR for trajectory optimisation: the Riccati backward pass with Levenberg-Marquardt damping, the
-closed-loop forward pass and its backtracking line search (iLQG, and GPS's C-step).
+closed-loop forward pass and its backtracking line search (iLQG; GPS's KL-bounded pass is in :mod:`.kl_lqr`).
 
 Everything works on many candidate trajectories at once: leading dimensions ``(N,)`` are candidates, then
 time. Costs are minimised (iLQG's cost is the negative reward). Shapes, with horizon ``H``, observation size
