@@ -25,6 +25,12 @@ class NIWPrior:
     m: float
     n0: float
 
+    @classmethod
+    def none(cls, like: torch.Tensor) -> NIWPrior:
+        """No prior (zero pseudo-counts) for points shaped as ``like`` ``(..., N, D)``: the fit is the data's own."""
+        zero = like.new_zeros(like.shape[:-2] + like.shape[-1:])
+        return cls(zero, zero.unsqueeze(-1) * zero.unsqueeze(-2), 0.0, 0.0)
+
     def scaled(self, strength: float) -> NIWPrior:
         """The prior with both pseudo-counts times ``strength`` (``phi`` is a covariance times ``m``)."""
         return NIWPrior(self.mu0, self.phi * strength, self.m * strength, self.n0 * strength)
@@ -75,12 +81,14 @@ class GaussianMixture:
     def _log_densities(self, points: torch.Tensor) -> torch.Tensor:
         """``log pi_k + log N(x | mu_k, sigma_k)``, ``(..., N, K)``."""
         chol = torch.linalg.cholesky(self.sigma)  # (K, D, D)
-        diff = (points.unsqueeze(-2) - self.mu).unsqueeze(-1)  # (..., N, K, D, 1)
-        solved = torch.linalg.solve_triangular(chol.expand(*diff.shape[:-2], *chol.shape[-2:]), diff, upper=False)
-        mahalanobis = solved.squeeze(-1).pow(2).sum(-1)
-        log_det = chol.diagonal(dim1=-2, dim2=-1).log().sum(-1)
         d = points.shape[-1]
-        return -0.5 * d * math.log(2 * math.pi) - log_det - 0.5 * mahalanobis + self.log_mass
+        flat = points.reshape(-1, d)
+        # every point against each cluster's factor as one (K, D, M) solve: no per-point copy of the factors
+        diff = (flat.unsqueeze(0) - self.mu.unsqueeze(1)).transpose(-1, -2)
+        mahalanobis = torch.linalg.solve_triangular(chol, diff, upper=False).pow(2).sum(-2)  # (K, M)
+        log_det = chol.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+        log_obs = -0.5 * d * math.log(2 * math.pi) - log_det[:, None] - 0.5 * mahalanobis + self.log_mass[:, None]
+        return log_obs.T.reshape(*points.shape[:-1], -1)
 
     def _initialise(self, data: torch.Tensor, k: int) -> None:
         n, d = data.shape

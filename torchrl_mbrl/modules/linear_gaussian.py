@@ -23,12 +23,12 @@ from torchrl_mbrl.modules.gmm import GaussianMixture, NIWPrior
 
 __all__ = [
     "DynamicsPrior", "LinearGaussianController", "LinearGaussianDynamics", "LinearGaussianPolicy", "PolicyPrior",
-    "SmoothedNoise", "fit_conditional_gaussian", "init_lqr_controller",
+    "SmoothedNoise", "fit_conditional_gaussian", "init_lqr_controller", "smooth_noise", "symmetrize",
 ]
 
 
 def symmetrize(x: torch.Tensor) -> torch.Tensor:
-    """``(x + x') / 2`` over the last two dimensions (round-off keeps covariances from staying symmetric)."""
+    """``(x + x') / 2`` over the last two dimensions (round-off leaves products of covariances slightly asymmetric)."""
     return 0.5 * (x + x.transpose(-1, -2))
 
 
@@ -160,11 +160,7 @@ class DynamicsPrior:
             self.mixture.fit(points, k)
 
     def _prior(self, points: torch.Tensor) -> NIWPrior:
-        if self.strength == 0:
-            d = points.shape[-1]
-            zero = points.new_zeros(points.shape[:-2] + (d,))
-            return NIWPrior(zero, zero.unsqueeze(-1) * zero.unsqueeze(-2), 0.0, 0.0)
-        return self.mixture.prior(points).scaled(self.strength)
+        return NIWPrior.none(points) if self.strength == 0 else self.mixture.prior(points).scaled(self.strength)
 
     def fit(self, X: torch.Tensor, U: torch.Tensor) -> LinearGaussianDynamics:
         """Every step's dynamics from trajectories ``X (N, T, D)``, ``U (N, T, A)`` (N >= 2)."""
@@ -220,16 +216,16 @@ class PolicyPrior:
         a = policy_mean.shape[-1]
         if n < 2:
             raise ValueError(f"fitting the policy linearisation needs at least 2 trajectories, got {n}")
-        joint = torch.cat([X, policy_mean], -1)
+        joint = torch.cat([X, policy_mean], -1)  # (N, T, D + A)
+        per_step = joint.transpose(0, 1)
         if self.strength > 0:
             self.mixture.fit(joint.flatten(0, 1), _num_clusters(n * t, self.max_clusters, self.min_samples_per_cluster))
-            prior = self.mixture.prior(joint.transpose(0, 1)).scaled(self.strength)
+            prior = self.mixture.prior(per_step).scaled(self.strength)
         else:
-            zero = X.new_zeros(t, d + a)
-            prior = NIWPrior(zero, zero.unsqueeze(-1) * zero.unsqueeze(-2), 0.0, 0.0)
+            prior = NIWPrior.none(per_step)
         reg = X.new_zeros(t, d + a, d + a)
         reg[0, :d, :d] = 1e-8  # the original regularises the first step slightly
-        K, k, S = fit_conditional_gaussian(joint.transpose(0, 1), prior, d, reg)
+        K, k, S = fit_conditional_gaussian(per_step, prior, d, reg)
         return LinearGaussianController(K, k, S + policy_covariance)
 
     def state_dict(self) -> dict:
