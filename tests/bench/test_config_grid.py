@@ -44,7 +44,7 @@ def test_config_file_then_command_line(tmp_path):
         (["noise_mode=both"], "unknown noise_mode 'both'; valid: one_at_a_time, product"),
         (["algos=[sac]", "grid.horizon=[10]"], "grid key 'horizon' is a setting of none of sac"),
         (["algos=[sac]", "overrides.sac.popsize=5"], "sac has no setting 'popsize'.*valid: env, seed"),
-        (["algos=[sac]", "overrides.sacc.lr=1"], "overrides for unknown recipe 'sacc'; valid: all, gt_cem"),
+        (["algos=[sac]", "overrides.sacc.lr=1"], "overrides for unknown recipe 'sacc'; valid: all, gps, gt_cem"),
         (["algos=[sac]", "overrides.td3.learning_rate=1"], "td3 has no setting 'learning_rate'"),
         (["algos=[sac]", "schemes=[B]", "envs=[Hopper]"], "schemes need recipes with a termination option; sac"),
         (["algos=[gt_cem]", "schemes=[F]", "envs=[Hopper]"], "unknown scheme 'F'; valid: A, B, C, D, E"),
