@@ -140,8 +140,11 @@ def test_cluster_launchers_run_a_two_job_sweep(tmp_path, launcher):
 
 def test_ctrl_c_marks_the_run_interrupted_and_a_rerun_resumes_it(tmp_path):
     args = [f"out={tmp_path}", "name=tiny", *TINY, "seeds=1"]
+    # a terminal's process takes Ctrl-C; the test process may have SIGINT ignored (a library in this pytest
+    # worker can set that), and an ignored signal stays ignored across exec, so the sweep gets the default back
     sweep = subprocess.Popen([sys.executable, "-m", "torchrl_mbrl.bench", "run", *args], start_new_session=True,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     results = tmp_path / "tiny" / "gt_rs" / "Pendulum" / "base" / "seed0" / "results.json"
     deadline = time.monotonic() + 240
     while not (results.exists() and 0 < RunResults.load(results).env_steps < 600):
