@@ -13,8 +13,11 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from pathlib import Path
 
 import torch
+import yaml
+from tensordict.nn import TensorDictSequential
 from torchrl.envs import InitTracker, StepCounter, TransformedEnv
 
 from torchrl_mbrl.envs import RewardFunction
@@ -24,10 +27,14 @@ from torchrl_mbrl.modules import (
 from torchrl_mbrl.planners import QuadraticCost, kl_constrained_lqr
 from torchrl_mbrl.suite import env_spec, make_env
 from torchrl_mbrl.trainers import GuidedPolicyTrainer
-from tensordict.nn import TensorDictSequential
 
-X0 = {"Pendulum": [1.0, 0.0, 0.0], "Acrobot": [1.0, 0.0, 1.0, 0.0, 0.0, 0.0], "MountainCar": [-0.5, 0.0],
-      "Reacher": [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.21, 0.0, 0.01]}
+RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "gps"
+
+
+def initial_state(name: str, dim: int) -> torch.Tensor:
+    """The state the recipe's initial controller holds: its ``env_overrides.yaml`` entry, else zeros."""
+    table = yaml.safe_load((RECIPE / "env_overrides.yaml").read_text()) or {}
+    return torch.tensor((table.get(name) or {}).get("init_state") or [0.0] * dim, dtype=torch.float64)
 
 
 def collect(name: str, steps: int, seed: int):
@@ -35,9 +42,8 @@ def collect(name: str, steps: int, seed: int):
     T, D, A = spec.horizon, spec.observation_dim, spec.action_dim
     env = TransformedEnv(make_env(name, seed=seed), StepCounter())
     env.append_transform(InitTracker())
-    x0 = torch.tensor(X0.get(name, [0.0] * D), dtype=torch.float64)
     policy = TensorDictSequential(SmoothedNoise(T, A, generator=torch.Generator().manual_seed(seed)),
-                                  LinearGaussianPolicy(init_lqr_controller(x0, A, T)))
+                                  LinearGaussianPolicy(init_lqr_controller(initial_state(name, D), A, T)))
     batch = env.rollout(steps, policy, break_when_any_done=False)
     X = batch["observation"].reshape(-1, T, D).double()
     U = batch["action"].reshape(-1, T, A).double()
@@ -91,7 +97,7 @@ def main() -> None:
         phases["dynamics fit"].append(s)
         network = GuidedPolicyNetwork(D, A)
         trainer = GuidedPolicyTrainer(network, iterations=args.policy_iterations, seed=0)
-        controller = init_lqr_controller(torch.tensor(X0.get(args.env, [0.0] * D), dtype=torch.float64), A, T)
+        controller = init_lqr_controller(initial_state(args.env, D), A, T)
         target = controller.mean(X).reshape(rows, A)
         precision = controller.precision.expand(X.shape[0], T, A, A).reshape(rows, A, A)
         obs = X.reshape(rows, D)
