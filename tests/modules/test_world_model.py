@@ -118,6 +118,29 @@ def test_aleatoric_sampling_uses_the_predicted_variance():
     torch.testing.assert_close(delta.var(0), logvar[0, 0].exp(), rtol=0.05, atol=1e-4)
 
 
+def test_mean_std_is_a_members_gaussian_in_raw_units():
+    model = _model(num_members=3, probabilistic=True, propagation="fixed_model")
+    g = torch.Generator().manual_seed(1)
+    obs, act = torch.randn(200, OBS, generator=g), torch.randn(200, ACT, generator=g)
+    model.fit_normalizers(obs, act, obs * 3.0 + 2.0)  # whitened targets: std and mean far from 0 and 1
+    mean, std = model.mean_std(obs, act, member=2)
+    torch.testing.assert_close(mean, model.predict(obs, act, members=torch.full((200,), 2)))
+    _, logvar = model.member_outputs(obs, act)
+    torch.testing.assert_close(std, (0.5 * logvar[2]).exp() * model.target_normalizer.std)
+    # batch dimensions kept, and differentiable in the action (SVG's value gradient)
+    act3 = act.reshape(4, 50, ACT).requires_grad_()
+    mean3, _ = model.mean_std(obs.reshape(4, 50, OBS), act3, member=2)
+    torch.testing.assert_close(mean3.reshape(200, OBS), mean)
+    mean3.sum().backward()
+    assert act3.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="pass member="):
+        model.mean_std(obs, act)
+    with pytest.raises(ValueError, match=r"member must be in \[0, 3\), got 3"):
+        model.mean_std(obs, act, member=3)
+    with pytest.raises(ValueError, match="probabilistic"):
+        _model(num_members=1).mean_std(obs, act)
+
+
 def test_logvar_stays_within_its_bounds():
     model = _model(probabilistic=True, min_logvar=-6.0, max_logvar=0.25)
     with torch.no_grad():

@@ -3,10 +3,12 @@ from __future__ import annotations
 
 from torchrl_mbrl.modules.baseline import LinearFeatureBaseline
 from torchrl_mbrl.modules.actors import (
-    deterministic_actor, gaussian_actor, gaussian_log_prob, gaussian_network, q_network, reset_log_std, value_network,
+    deterministic_actor, gaussian_actor, gaussian_log_prob, gaussian_network, moment_controller_actor, q_network, reset_log_std,
+    value_network,
 )
 from torchrl_mbrl.modules.exploration import OrnsteinUhlenbeckNoise
 from torchrl_mbrl.modules.gmm import GaussianMixture, NIWPrior
+from torchrl_mbrl.modules.gp import SparseGP, SparseGPWorldModel, kmeans
 from torchrl_mbrl.modules.guided_policy import GuidedPolicyActor, GuidedPolicyNetwork
 from torchrl_mbrl.modules.linear_gaussian import (
     DynamicsPrior, LinearGaussianController, LinearGaussianDynamics, LinearGaussianPolicy, PolicyPrior, SmoothedNoise,
@@ -39,6 +41,8 @@ __all__ = [
     "Propagation",
     "RunningMoments",
     "SmoothedNoise",
+    "SparseGP",
+    "SparseGPWorldModel",
     "SwitchPolicy",
     "TaskCyclingPolicy",
     "deterministic_actor",
@@ -47,6 +51,8 @@ __all__ = [
     "gaussian_log_prob",
     "gaussian_network",
     "init_lqr_controller",
+    "kmeans",
+    "moment_controller_actor",
     "q_network",
     "reset_log_std",
     "smooth_noise",

@@ -13,7 +13,8 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNorm
 
 from torchrl_mbrl.modules.activations import activation_class
 
-__all__ = ["deterministic_actor", "gaussian_actor", "gaussian_log_prob", "gaussian_network", "q_network", "reset_log_std", "value_network"]
+__all__ = ["deterministic_actor", "gaussian_actor", "gaussian_log_prob", "gaussian_network", "moment_controller_actor", "q_network",
+           "reset_log_std", "value_network"]
 
 
 def gaussian_actor(
@@ -123,6 +124,34 @@ def deterministic_actor(
         nn.Tanh(),
     )
     return TensorDictModule(net, in_keys=[observation_key], out_keys=[action_key])
+
+
+class _PointController(nn.Module):
+    def __init__(self, controller: nn.Module):
+        super().__init__()
+        self.controller = controller
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        dtype = next(self.controller.parameters()).dtype
+        obs = observation.to(dtype)
+        zero_cov = obs.new_zeros(*obs.shape, obs.shape[-1])
+        return self.controller(obs, zero_cov)[0].to(observation.dtype)
+
+
+def moment_controller_actor(
+    controller: nn.Module, *, observation_key: NestedKey = "observation", action_key: NestedKey = "action"
+) -> TensorDictModule:
+    """The deterministic policy of a moment-matching controller (``(mean, cov) -> (action mean, ...)``, e.g. TorchRL's
+    ``RBFController``): its action mean at a point, ``cov = 0`` (PILCO acting in the real env).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.modules.models.rbf_controller import RBFController
+        >>> actor = moment_controller_actor(RBFController(3, 1, 1.0, n_basis=5).double())
+        >>> actor(TensorDict(observation=torch.zeros(4, 3), batch_size=[4]))["action"].dtype
+        torch.float32
+    """
+    return TensorDictModule(_PointController(controller), in_keys=[observation_key], out_keys=[action_key])
 
 
 class _Concat(nn.Module):

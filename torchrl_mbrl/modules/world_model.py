@@ -268,6 +268,37 @@ class EnsembleWorldModel(TensorDictModuleBase):
             return next_obs, out[:, self.observation_dim :].reshape(*lead, 1)
         return next_obs
 
+    def mean_std(
+        self, observation: torch.Tensor, action: torch.Tensor, *, member: int | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One probabilistic member's Gaussian over the next observation, in raw units: ``(mean, std)``, each
+        ``(..., obs_dim)``, with ``mean = o + delta_mean``. Differentiable in both inputs (SVG's value
+        gradient goes through it). ``member`` defaults to the only one (a one-member model).
+
+        Examples:
+            >>> model = EnsembleWorldModel(3, 1, num_members=1, hidden_sizes=(8,), probabilistic=True)
+            >>> mean, std = model.mean_std(torch.zeros(5, 3), torch.zeros(5, 1))
+            >>> mean.shape, bool((std > 0).all())
+            (torch.Size([5, 3]), True)
+        """
+        if not self.probabilistic:
+            raise ValueError("mean_std needs a probabilistic model (probabilistic=True)")
+        if member is None:
+            if self.num_members != 1:
+                raise ValueError(f"this model has {self.num_members} members: pass member= (0 to {self.num_members - 1})")
+            member = 0
+        if not 0 <= member < self.num_members:
+            raise ValueError(f"member must be in [0, {self.num_members}), got {member}")
+        self._check(observation, action)
+        lead = observation.shape[:-1]
+        x = self.normalized_input(observation.reshape(-1, self.observation_dim), action.reshape(-1, self.action_dim))
+        mean, logvar = self.net(x.unsqueeze(0), slice(member, member + 1))
+        scale = self.target_normalizer.std[: self.observation_dim]
+        delta = mean[0, :, : self.observation_dim] * scale + self.target_normalizer.mean[: self.observation_dim]
+        std = (0.5 * logvar[0, :, : self.observation_dim]).exp() * scale
+        next_mean = observation + delta.reshape(*lead, self.observation_dim).to(observation.dtype)
+        return next_mean, std.reshape(*lead, self.observation_dim).to(observation.dtype)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs_key, act_key, member_key = self.in_keys
         members = tensordict.get(member_key, None) if self.propagation == "fixed_model" else None

@@ -5,7 +5,8 @@ from torchrl_mbrl.record.config import apply_env_overrides, command_line_keys
 from torchrl_mbrl.record.results import RESULTS_FORMAT, RunResults, final_performance, library_versions
 from torchrl_mbrl.record.run import LOGGERS, METRIC_STREAMS, Run
 from torchrl_mbrl.record.schema import (
-    ClipPPOSettings, ConfigError, DynaSettings, EnsembleDynaSettings, OffPolicySettings, OnPolicySettings, RunSettings, check_config, exit_on_config_error, setting,
+    ClipPPOSettings, ConfigError, DynaSettings, EnsembleDynaSettings, OffPolicySettings, OnPolicySettings, ReplaySettings,
+    RunSettings, check_config, exit_on_config_error, setting,
 )
 from torchrl_mbrl.record.timing import ActionTimer
 
@@ -20,6 +21,7 @@ __all__ = [
     "OffPolicySettings",
     "OnPolicySettings",
     "RESULTS_FORMAT",
+    "ReplaySettings",
     "Run",
     "RunResults",
     "RunSettings",

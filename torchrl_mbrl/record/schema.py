@@ -32,7 +32,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from torchrl_mbrl.modules.activations import ACTIVATIONS
 from torchrl_mbrl.record.run import LOGGERS, METRIC_STREAMS
 
-__all__ = ["ConfigError", "DynaSettings", "EnsembleDynaSettings", "OffPolicySettings", "OnPolicySettings", "RunSettings", "check_config", "exit_on_config_error", "setting"]
+__all__ = ["ConfigError", "DynaSettings", "EnsembleDynaSettings", "OffPolicySettings", "OnPolicySettings", "ReplaySettings", "RunSettings", "check_config", "exit_on_config_error", "setting"]
 
 S = TypeVar("S", bound="RunSettings")
 
@@ -130,8 +130,9 @@ class RunSettings:
 
 
 @dataclass
-class OffPolicySettings(RunSettings):
-    """The keys SAC and TD3 share: networks, replay, warm-up and rlkit's deterministic evaluation."""
+class ReplaySettings(RunSettings):
+    """The keys of the replay-buffer learners (SAC, TD3, SVG): networks, replay, warm-up, updates per env step and
+    a deterministic evaluation."""
 
     hidden_sizes: list[int] = setting(ge=1)
     activation: str = setting(choices=ACTIVATIONS)
@@ -140,7 +141,6 @@ class OffPolicySettings(RunSettings):
     lr: float = setting(gt=0)
     batch_size: int = setting(ge=1)
     buffer_size: int = setting(ge=1)
-    init_random_steps: int = setting(ge=0)
     warmup_steps: int = setting(ge=0)
     frames_per_batch: int = setting(ge=1)
     utd_ratio: float = setting(gt=0)
@@ -154,6 +154,14 @@ class OffPolicySettings(RunSettings):
             yield f"eval_every={self.eval_every}: a multiple of frames_per_batch={self.frames_per_batch} (0: never)"
         if self.metric_stream == "eval" and not self.eval_every:
             yield "metric_stream=eval: needs evaluation episodes (eval_every > 0)"
+
+
+@dataclass
+class OffPolicySettings(ReplaySettings):
+    """The keys SAC and TD3 share: the replay learners' (:class:`ReplaySettings`) and the uniform random steps they
+    may start with."""
+
+    init_random_steps: int = setting(ge=0)
 
 
 @dataclass

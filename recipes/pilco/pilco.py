@@ -1,0 +1,172 @@
+"""PILCO on the MBBL suite: a sparse-GP dynamics model, an RBF controller, and policy search on the expected return
+computed by moment matching (torchrl_mbrl.modules.SparseGPWorldModel, torchrl_mbrl.objectives.PILCOLoss).
+
+PILCO, Deisenroth and Rasmussen 2011, https://mlg.eng.cam.ac.uk/pub/pdf/DeiRas11.pdf; MBBL's implementation is
+edlanglois/mbbl-pilco.
+
+    python recipes/pilco/pilco.py env=MountainCar total_steps=2000
+    python recipes/pilco/pilco.py env=CartPole seed=1 resume=true
+
+One iteration is one episode (``horizon`` env steps) with the controller's deterministic action, then:
+
+1. fit the GP on the newest ``max_transitions`` transitions (warm-started from the last fit);
+2. maximise the expected return of ``N(x0, S0)`` over ``planning_horizon`` steps with L-BFGS on the controller.
+
+``x0`` and ``S0`` are the mean and covariance of ``initial_state_samples`` resets of the env (its own initial-state
+distribution). Logs ``train/episode_return``, ``pilco/expected_return`` (after the policy search), the model's
+``pilco/noise`` and ``pilco/model_objective`` (the best bound of the fit, minus the curb), ``pilco/policy_evaluations``, and seconds per iteration split into
+``time/model_fit_s`` and ``time/policy_search_s``; writes ``run_dir/results.json``; checkpoints at iteration ends.
+On the -ET envs an iteration is ``horizon`` env steps, which may hold several episodes.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import hydra
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.modules.models.rbf_controller import RBFController
+
+from torchrl_mbrl.envs import RewardFunction
+from torchrl_mbrl.modules import SparseGPWorldModel, moment_controller_actor
+from torchrl_mbrl.objectives import PILCOLoss
+from torchrl_mbrl.record import Run, RunResults, RunSettings, check_config, exit_on_config_error, setting
+from torchrl_mbrl.seeding import spawn_seeds
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PILCOSettings(RunSettings):
+    """The keys of ``config.yaml``: their types and ranges (the values are the YAML's)."""
+
+    env: str = setting(choices=ENV_NAMES)
+    num_inducing: int = setting(ge=1)
+    min_noise: float = setting(ge=0)
+    jitter: float = setting(ge=0)
+    model_iterations: int = setting(ge=1)
+    max_transitions: int = setting(ge=2)
+    model_variance: str = setting(choices=("conditional", "posterior"))
+    model_curb: bool = setting()
+    num_basis: int = setting(ge=1)
+    planning_horizon: int = setting(ge=1)
+    policy_iterations: int = setting(ge=1)
+    initial_state_samples: int = setting(ge=2)
+
+
+def initial_state_distribution(name: str, samples: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and covariance (float64) of the first observations of ``samples`` resets of env ``name``."""
+    env = make_env(name, seed=seed)
+    obs = torch.stack([env.reset()["observation"] for _ in range(samples)]).to(torch.float64)
+    env.close()
+    return obs.mean(0), torch.cov(obs.T).reshape(obs.shape[1], obs.shape[1])
+
+
+def rbf_controller(observation_dim: int, action_dim: int, num_basis: int) -> RBFController:
+    """TorchRL's RBF controller initialised as MBBL's: centres and weights N(0, 1), lengthscales e, in float64."""
+    controller = RBFController(observation_dim, action_dim, max_action=1.0, n_basis=num_basis).double()
+    with torch.no_grad():
+        controller.centers.normal_()
+        controller.weights.normal_()
+        controller.lengthscales.fill_(math.e)
+    return controller
+
+
+def search_policy(loss: PILCOLoss, start: TensorDict, iterations: int) -> tuple[float, int]:
+    """Maximise the expected return with L-BFGS (a fresh optimiser, as each of MBBL's scipy calls); returns the
+    expected return it reached and the number of evaluations. A line-search step into parameters where the
+    moments break down (a non-finite return, a covariance that is not positive semi-definite) ends the search
+    at the best controller evaluated so far."""
+    params = list(loss.controller.parameters())
+    optimizer = torch.optim.LBFGS(params, lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe")
+    best = {"loss": math.inf, "params": [p.detach().clone() for p in params]}
+    evaluations = 0
+
+    def closure():
+        nonlocal evaluations
+        optimizer.zero_grad()
+        value = loss(start)["loss_policy"]
+        evaluations += 1
+        if not torch.isfinite(value):
+            raise FloatingPointError(f"non-finite expected return at evaluation {evaluations}")
+        if float(value) < best["loss"]:
+            best["loss"], best["params"] = float(value), [p.detach().clone() for p in params]
+        value.backward()
+        return value
+
+    frozen = [p for p in loss.model.parameters() if p.requires_grad]
+    for p in frozen:  # the search differentiates the controller only
+        p.requires_grad_(False)
+    try:
+        optimizer.step(closure)
+    except (FloatingPointError, torch.linalg.LinAlgError) as exc:
+        log.warning("policy search stopped at evaluation %d (%s): keeping the best controller", evaluations, exc)
+    finally:
+        for p in frozen:
+            p.requires_grad_(True)
+    with torch.no_grad():
+        for p, b in zip(params, best["params"]):
+            p.copy_(b)
+    return -best["loss"] * loss.horizon, evaluations
+
+
+def train(cfg: PILCOSettings) -> RunResults:
+    spec = env_spec(cfg.env)
+    horizon = spec.horizon
+    run = Run.from_config({**cfg.to_dict(), "frames_per_batch": horizon}, algorithm="pilco")
+    torch.manual_seed(cfg.seed)
+    device = torch.device(cfg.device)
+    model_seed, start_seed = spawn_seeds(cfg.seed, 3)[1:]
+
+    env = make_env(cfg.env, seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
+    controller = rbf_controller(spec.observation_dim, spec.action_dim, cfg.num_basis).to(device)
+    model = SparseGPWorldModel(spec.observation_dim, spec.action_dim, num_inducing=cfg.num_inducing,
+                               min_noise=cfg.min_noise, jitter=cfg.jitter, variance=cfg.model_variance,
+                               curb=cfg.model_curb).to(device)
+    loss = PILCOLoss(model, controller, RewardFunction(spec), horizon=min(cfg.planning_horizon, horizon))
+    mean, cov = initial_state_distribution(cfg.env, cfg.initial_state_samples, start_seed)
+    start = TensorDict(observation_mean=mean.to(device), observation_cov=cov.to(device))
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.max_transitions, device=device))
+
+    collector = Collector(env, run.time_actions(moment_controller_actor(controller)), frames_per_batch=run.collector_frames,
+                          total_frames=-1, device=device)
+    state = {"controller": controller, "model": model, "buffer": buffer, "env": env}
+    run.restore(state, collector)
+
+    with run:
+        for batch in run.collect(collector):  # one episode with the controller
+            run.record(batch)
+            buffer.extend(batch.reshape(-1).select("observation", "action", ("next", "observation")))
+            began = time.perf_counter()
+            # the generator places the first fit's inducing inputs; seeded by the step, so a resumed run redraws the same
+            generator = torch.Generator().manual_seed(model_seed + run.env_steps)
+            bound = model.fit(buffer[:], iterations=cfg.model_iterations, generator=generator)
+            fitted = time.perf_counter()
+            expected_return, evaluations = search_policy(loss, start, cfg.policy_iterations)
+            run.log({"pilco/expected_return": expected_return, "pilco/policy_evaluations": evaluations,
+                     "pilco/noise": float(model.gp.noise), "pilco/model_objective": max(bound, default=float("nan")),
+                     "time/model_fit_s": fitted - began, "time/policy_search_s": time.perf_counter() - fitted})
+            run.end_of_batch(state)  # checkpoint when due
+        return run.close(collector, state)
+
+
+def configure(cfg: DictConfig, command_line: list[str] = ()) -> PILCOSettings:
+    """The composed config, validated: every key's type, range and choices (one message per bad key)."""
+    return check_config(cfg, PILCOSettings, name="pilco")
+
+
+@hydra.main(config_path=".", config_name="config", version_base=None)
+def main(cfg: DictConfig) -> None:
+    with exit_on_config_error():  # bad settings: one line per key, exit status 2
+        train(configure(cfg))
+
+
+if __name__ == "__main__":
+    main()

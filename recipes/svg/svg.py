@@ -1,0 +1,126 @@
+"""SVG(1) with experience replay on the MBBL suite: a Gaussian policy improved by the one-step value gradient
+through a learned Gaussian model, on replayed real transitions (torchrl_mbrl.objectives.SVG1Loss).
+
+Stochastic Value Gradients, Heess et al. 2015, https://arxiv.org/abs/1510.09142 (Algorithm 4, SVG(1)-ER).
+
+    python recipes/svg/svg.py env=Pendulum seed=0 total_steps=200000
+    python recipes/svg/svg.py env=HalfCheetah logger=wandb resume=true
+
+Each env step adds ``(s, a, r, s', log pi_b(a|s), loc, scale)`` to a 25k buffer; after each batch of steps
+come as many updates, each one minibatch step of the model (Gaussian NLL), the value (importance-weighted
+TD(0)) and the policy (SVG(1)). Logs ``train/episode_return``, ``train/loss_*``, ``train/importance_weight``,
+``train/clip_fraction``, ``time/updates_per_s`` against env steps; writes ``run_dir/results.json``;
+checkpoints every ``checkpoint_every`` steps.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import hydra
+import torch
+from omegaconf import DictConfig
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.objectives import SoftUpdate
+
+from torchrl_mbrl.envs import RewardFunction
+from torchrl_mbrl.modules import EnsembleWorldModel, gaussian_actor, value_network
+from torchrl_mbrl.modules.activations import ACTIVATIONS
+from torchrl_mbrl.objectives import DynamicsLoss, SVG1Loss
+from torchrl_mbrl.record import ReplaySettings, Run, RunResults, check_config, exit_on_config_error, setting
+from torchrl_mbrl.seeding import spawn_seeds
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
+
+
+@dataclass
+class SVGSettings(ReplaySettings):
+    """The keys of ``config.yaml``: their types and ranges (the values are the YAML's); the shared ones are
+    :class:`~torchrl_mbrl.record.ReplaySettings` (``lr`` is the policy's)."""
+
+    env: str = setting(choices=ENV_NAMES)
+    model_hidden_sizes: list[int] = setting(ge=1)
+    model_activation: str = setting(choices=ACTIVATIONS)
+    value_lr: float = setting(gt=0)
+    model_lr: float = setting(gt=0)
+    max_importance_weight: float = setting(gt=0)
+    kl_coeff: float = setting(ge=0)
+
+
+def train(cfg: SVGSettings) -> RunResults:
+    run = Run.from_config(cfg.to_dict(), algorithm="svg")
+    torch.manual_seed(cfg.seed)
+    device = torch.device(cfg.device)
+
+    # env, policy, value and model
+    env = make_env(cfg.env, seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
+    eval_env = make_env(cfg.env, seed=spawn_seeds(cfg.seed, 3)[2], obs_noise=cfg.obs_noise,
+                        action_noise=cfg.action_noise, device=device)
+    spec = env_spec(cfg.env)
+    sizes = dict(hidden_sizes=tuple(cfg.hidden_sizes), activation=cfg.activation)
+    actor = gaussian_actor(spec.observation_dim, spec.action_dim, state_dependent_std=True, **sizes).to(device)
+    value = value_network(spec.observation_dim, **sizes).to(device)
+    model = EnsembleWorldModel(spec.observation_dim, spec.action_dim, num_members=1, probabilistic=True,
+                               hidden_sizes=tuple(cfg.model_hidden_sizes), activation=cfg.model_activation).to(device)
+
+    # losses, target network, optimisers, buffer
+    loss = SVG1Loss(actor, value, model, RewardFunction(spec), gamma=cfg.gamma,
+                    max_importance_weight=cfg.max_importance_weight, kl_coeff=cfg.kl_coeff)
+    model_loss = DynamicsLoss(model)
+    target_update = SoftUpdate(loss, tau=cfg.tau)
+    optim_actor = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=cfg.lr)
+    optim_value = torch.optim.Adam(loss.value_network_params.values(True, True), lr=cfg.value_lr)
+    optim_model = torch.optim.Adam(model.parameters(), lr=cfg.model_lr)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device), batch_size=cfg.batch_size)
+
+    def update() -> dict[str, torch.Tensor]:
+        batch = buffer.sample()
+        fit = model_loss(batch)  # the model's step first: SVG1Loss reads the model's noise estimates with it fixed
+        (fit["loss_dynamics"] + fit["loss_logvar_bounds"] + fit["loss_weight_decay"]).backward()
+        optim_model.step()
+        optim_model.zero_grad()
+        out = loss(batch)
+        (out["loss_actor"] + out["loss_kl"] + out["loss_value"]).backward()  # the terms share no parameters
+        for optim in (optim_actor, optim_value):
+            optim.step()
+            optim.zero_grad()
+        target_update.step()
+        return {"train/loss_actor": out["loss_actor"], "train/loss_value": out["loss_value"],
+                "train/loss_model": fit["loss_dynamics"], "train/importance_weight": out["importance_weight"],
+                "train/clip_fraction": out["clip_fraction"], "train/kl": out["kl"]}
+
+    collector = Collector(env, run.time_actions(actor), frames_per_batch=run.collector_frames, total_frames=-1, device=device)
+    state = {"actor": actor, "loss": loss, "optim_actor": optim_actor, "optim_value": optim_value,
+             "optim_model": optim_model, "buffer": buffer, "env": env, "eval_env": eval_env}
+    run.restore(state, collector)
+
+    with run:
+        for batch in run.collect(collector):  # collect, with the behaviour policy's log-prob, loc and scale
+            run.record(batch)
+            buffer.extend(batch.reshape(-1))  # store
+            if run.env_steps > cfg.warmup_steps:  # update, utd_ratio steps per env step
+                stored = buffer[:]  # re-whiten the model's inputs and targets on the whole buffer, once per batch
+                model.fit_normalizers(stored["observation"], stored["action"], stored["next", "observation"])
+                start, n_updates = time.perf_counter(), max(1, int(cfg.utd_ratio * batch.numel()))
+                for _ in range(n_updates):
+                    metrics = update()
+                run.log({**metrics, "time/updates_per_s": n_updates / (time.perf_counter() - start)})
+            if cfg.eval_every and run.env_steps % cfg.eval_every == 0:  # the mean action
+                run.evaluate(actor, eval_env, steps=cfg.eval_steps)
+            run.end_of_batch(state)  # checkpoint when due
+        return run.close(collector, state)
+
+
+def configure(cfg: DictConfig, command_line: list[str] = ()) -> SVGSettings:
+    """The composed config, validated: every key's type, range and choices (one message per bad key)."""
+    return check_config(cfg, SVGSettings, name="svg")
+
+
+@hydra.main(config_path=".", config_name="config", version_base=None)
+def main(cfg: DictConfig) -> None:
+    with exit_on_config_error():  # bad settings: one line per key, exit status 2
+        train(configure(cfg))
+
+
+if __name__ == "__main__":
+    main()
