@@ -96,8 +96,8 @@ def search_policy(loss: PILCOLoss, start: TensorDict, iterations: int) -> tuple[
         evaluations += 1
         if not torch.isfinite(value):
             raise FloatingPointError(f"non-finite expected return at evaluation {evaluations}")
-        if float(value) < best["loss"]:
-            best["loss"], best["params"] = float(value), [p.detach().clone() for p in params]
+        if float(value.detach()) < best["loss"]:
+            best["loss"], best["params"] = float(value.detach()), [p.detach().clone() for p in params]
         value.backward()
         return value
 
@@ -151,7 +151,7 @@ def train(cfg: PILCOSettings) -> RunResults:
             fitted = time.perf_counter()
             expected_return, evaluations = search_policy(loss, start, cfg.policy_iterations)
             run.log({"pilco/expected_return": expected_return, "pilco/policy_evaluations": evaluations,
-                     "pilco/noise": float(model.gp.noise), "pilco/model_objective": max(bound, default=float("nan")),
+                     "pilco/noise": float(model.gp.noise.detach()), "pilco/model_objective": max(bound, default=float("nan")),
                      "time/model_fit_s": fitted - began, "time/policy_search_s": time.perf_counter() - fitted})
             run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)

@@ -96,7 +96,7 @@ def test_the_curb_bounds_the_signal_to_noise_ratio_on_noiseless_data():
     for curb in (False, True):
         gp = SparseGP(2, 1, num_inducing=30, min_noise=1e-10)
         gp.fit(x, y, iterations=300, curb=curb, generator=torch.Generator().manual_seed(0))
-        snr[curb] = float((gp.signal_variance / gp.noise).sqrt())
+        snr[curb] = float((gp.signal_variance / gp.noise).sqrt().detach())
     assert snr[False] > 1e5 and snr[True] < 2000, snr  # a soft wall: the 30th power passes 500 a little
 
 

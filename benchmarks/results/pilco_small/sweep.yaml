@@ -1,0 +1,31 @@
+name: pilco_small
+algos:
+- pilco
+envs:
+- Pendulum
+- InvertedPendulum
+- Acrobot
+- CartPole
+- MountainCar
+- Reacher
+seeds: 2
+total_steps: 1000
+obs_noise: []
+action_noise: []
+noise_mode: one_at_a_time
+schemes: []
+grid: {}
+overrides: {}
+out: benchmarks/results
+launcher: local
+jobs: 1
+threads: 1
+address: null
+slurm: {}
+retry_failed: true
+logger: csv
+wandb_project: torchrl_mbrl
+wandb_mode: offline
+window: 5000
+recipes_dir: /work/sweep-run/recipes
+dry_run: false
