@@ -20,7 +20,6 @@ On the -ET envs an iteration is ``horizon`` env steps, which may hold several ep
 """
 from __future__ import annotations
 
-import logging
 import math
 import time
 from dataclasses import dataclass
@@ -34,13 +33,11 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules.models.rbf_controller import RBFController
 
 from torchrl_mbrl.envs import RewardFunction
-from torchrl_mbrl.modules import SparseGPWorldModel, moment_controller_actor
+from torchrl_mbrl.modules import SparseGPWorldModel, minimize_keep_best, moment_controller_actor
 from torchrl_mbrl.objectives import PILCOLoss
 from torchrl_mbrl.record import Run, RunResults, RunSettings, check_config, exit_on_config_error, setting
 from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
-
-log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -84,37 +81,16 @@ def search_policy(loss: PILCOLoss, start: TensorDict, iterations: int) -> tuple[
     expected return it reached and the number of evaluations. A line-search step into parameters where the
     moments break down (a non-finite return, a covariance that is not positive semi-definite) ends the search
     at the best controller evaluated so far."""
-    params = list(loss.controller.parameters())
-    optimizer = torch.optim.LBFGS(params, lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe")
-    best = {"loss": math.inf, "params": [p.detach().clone() for p in params]}
-    evaluations = 0
-
-    def closure():
-        nonlocal evaluations
-        optimizer.zero_grad()
-        value = loss(start)["loss_policy"]
-        evaluations += 1
-        if not torch.isfinite(value):
-            raise FloatingPointError(f"non-finite expected return at evaluation {evaluations}")
-        if float(value.detach()) < best["loss"]:
-            best["loss"], best["params"] = float(value.detach()), [p.detach().clone() for p in params]
-        value.backward()
-        return value
-
     frozen = [p for p in loss.model.parameters() if p.requires_grad]
     for p in frozen:  # the search differentiates the controller only
         p.requires_grad_(False)
     try:
-        optimizer.step(closure)
-    except (FloatingPointError, torch.linalg.LinAlgError) as exc:
-        log.warning("policy search stopped at evaluation %d (%s): keeping the best controller", evaluations, exc)
+        best, evaluations = minimize_keep_best(list(loss.controller.parameters()), lambda: loss(start)["loss_policy"],
+                                               max_iter=iterations)
     finally:
         for p in frozen:
             p.requires_grad_(True)
-    with torch.no_grad():
-        for p, b in zip(params, best["params"]):
-            p.copy_(b)
-    return -best["loss"] * loss.horizon, evaluations
+    return -best * loss.horizon, evaluations
 
 
 def train(cfg: PILCOSettings) -> RunResults:

@@ -8,7 +8,7 @@ from torchrl_mbrl.modules.actors import (
 )
 from torchrl_mbrl.modules.exploration import OrnsteinUhlenbeckNoise
 from torchrl_mbrl.modules.gmm import GaussianMixture, NIWPrior
-from torchrl_mbrl.modules.gp import SparseGP, SparseGPWorldModel, kmeans
+from torchrl_mbrl.modules.gp import SparseGP, SparseGPWorldModel, kmeans, minimize_keep_best
 from torchrl_mbrl.modules.guided_policy import GuidedPolicyActor, GuidedPolicyNetwork
 from torchrl_mbrl.modules.linear_gaussian import (
     DynamicsPrior, LinearGaussianController, LinearGaussianDynamics, LinearGaussianPolicy, PolicyPrior, SmoothedNoise,
@@ -52,6 +52,7 @@ __all__ = [
     "gaussian_network",
     "init_lqr_controller",
     "kmeans",
+    "minimize_keep_best",
     "moment_controller_actor",
     "q_network",
     "reset_log_std",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 
 import torch
 from tensordict import TensorDictBase
@@ -11,7 +12,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 
-__all__ = ["SparseGP", "SparseGPWorldModel", "kmeans"]
+__all__ = ["SparseGP", "SparseGPWorldModel", "kmeans", "minimize_keep_best"]
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +32,36 @@ def kmeans(x: torch.Tensor, k: int, *, iterations: int = 20, generator: torch.Ge
             break
         centres = moved
     return centres
+
+
+def minimize_keep_best(params: list[torch.Tensor], loss: Callable[[], torch.Tensor], *, max_iter: int,
+                       **lbfgs_options) -> tuple[float, int]:
+    """Minimise ``loss()`` over ``params`` with L-BFGS (strong Wolfe line search, at most ``max_iter`` iterations) and
+    leave ``params`` at the best point evaluated. A non-finite loss or a failed factorisation
+    (``torch.linalg.LinAlgError``: a singular kernel matrix, a covariance no longer positive semi-definite) in a
+    line-search step ends the search there, with a warning. Returns the best loss and the number of evaluations."""
+    optimizer = torch.optim.LBFGS(params, lr=1.0, max_iter=max_iter, line_search_fn="strong_wolfe", **lbfgs_options)
+    best = {"loss": math.inf, "params": [p.detach().clone() for p in params], "evaluations": 0}
+
+    def closure():
+        optimizer.zero_grad()
+        value = loss()
+        best["evaluations"] += 1
+        if not torch.isfinite(value):
+            raise FloatingPointError(f"non-finite loss at evaluation {best['evaluations']}")
+        if float(value.detach()) < best["loss"]:
+            best["loss"], best["params"] = float(value.detach()), [p.detach().clone() for p in params]
+        value.backward()
+        return value
+
+    try:
+        optimizer.step(closure)
+    except (FloatingPointError, torch.linalg.LinAlgError) as exc:
+        log.warning("L-BFGS stopped after %d evaluations at the best point so far: %s", best["evaluations"], exc)
+    with torch.no_grad():
+        for p, b in zip(params, best["params"]):
+            p.copy_(b)
+    return best["loss"], best["evaluations"]
 
 
 class SparseGP(nn.Module):
@@ -178,35 +209,19 @@ class SparseGP(nn.Module):
         if initialize:
             self.initialize(x, y, generator=generator)
         params = [self.log_lengthscale, self.log_signal_variance, self.log_noise, self.inducing]
-        optimizer = torch.optim.LBFGS(params, lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe",
-                                      tolerance_grad=1e-7, tolerance_change=1e-12, history_size=50)
         trace: list[float] = []
         input_std = x.std(0) if x.shape[0] > 1 else torch.ones(self.input_dim, dtype=torch.float64, device=x.device)
 
-        best = {"value": -math.inf, "params": [p.detach().clone() for p in params]}
-
-        def closure():
-            optimizer.zero_grad()
+        def loss():
             objective = self.elbo(x, y)
             if curb:
                 objective = objective - self.curb_penalty(input_std)
-            if not torch.isfinite(objective):
-                raise FloatingPointError("non-finite bound")
-            trace.append(float(objective.detach()))
-            if trace[-1] > best["value"]:
-                best["value"], best["params"] = trace[-1], [p.detach().clone() for p in params]
-            loss = -objective / y.numel()
-            loss.backward()
-            return loss
+            if torch.isfinite(objective):
+                trace.append(float(objective.detach()))
+            return -objective / y.numel()
 
-        try:
-            optimizer.step(closure)
-        except (FloatingPointError, torch.linalg.LinAlgError) as exc:
-            # a line-search step to hyperparameters where K(Z, Z) is numerically singular: stop at the best point
-            log.warning("SparseGP.fit stopped after %d evaluations at the best point so far: %s", len(trace), exc)
-        with torch.no_grad():
-            for p, b in zip(params, best["params"]):
-                p.copy_(b)
+        # a line-search step to hyperparameters where K(Z, Z) is numerically singular stops at the best point
+        minimize_keep_best(params, loss, max_iter=iterations, tolerance_grad=1e-7, tolerance_change=1e-12, history_size=50)
         self.update_posterior(x, y)
         return trace
 
