@@ -3,7 +3,8 @@
 Same shapes in the same run: K members x (in -> 200 -> 200 -> 200 -> 200 -> head) on N rows, HalfCheetah
 sizes (in = 17 + 6, head = 2 x 17 for a Gaussian head). "bare bmm" chains torch.bmm on the same weights
 with no bias, activation or head split: the matmul ceiling. GFLOP/s counts the matmuls only (2 x K x N x
-sum of in x out).
+sum of in x out). bf16 rows run only where bfloat16 matmuls are native
+(CUDA, or a CPU with AVX512-BF16 or AMX); elsewhere they are emulated and tens of times slower than fp32.
 
     python benchmarks/ensemble_forward.py                 # K=5, N=10000, fp32 and bf16
     python benchmarks/ensemble_forward.py --rows 50000 --repeats 20
@@ -15,6 +16,7 @@ import argparse
 import torch
 
 from timing import markdown_table, median_seconds
+from torchrl_mbrl.envs.imagined import native_bfloat16
 from torchrl_mbrl.modules import EnsembleWorldModel
 
 
@@ -47,7 +49,10 @@ def main() -> None:
 
     rows = []
     with torch.no_grad():
-        for precision in ("fp32", "bf16"):
+        precisions = ("fp32", "bf16") if native_bfloat16(device) else ("fp32",)
+        if len(precisions) == 1:
+            print(f"no native bfloat16 matmuls on this {device.type}: bf16 rows skipped")
+        for precision in precisions:
             bf16 = precision == "bf16"
             weights = [layer.weight.detach() for layer in model.net.layers]
             if bf16:

@@ -2,8 +2,15 @@
 
 One call = MBBL's CEM (population 500, 50 elites, 5 iterations, horizon 30) on ImaginedEnv over
 GroundTruthDynamics: population x horizon x iterations env-steps, each state rebuilt from its observation.
-The raw baseline rolls the same number of env-steps (population states x horizon transitions, 5 times)
-through one mujoco.rollout call each, with the same thread count and no observations built.
+The raw baselines roll the very action sequences the planner evaluated in one recorded call (contact-rich
+physics costs depend on the actions, so other actions would time other work), with the same thread count
+and no observations built:
+  * "raw mujoco.rollout": one call per CEM iteration over population x horizon x frame_skip physics steps,
+    the simulator's warm start carried through each sequence;
+  * "raw, restarted per transition": one call per imagined step of frame_skip physics steps from the
+    previous step's qpos/qvel with the warm start zeroed, which is what a model rebuilding each state from
+    an observation must do (MBBL's protocol), so the gap to the first row that this one shows is physics,
+    not overhead.
 
     python benchmarks/gt_planning.py                         # HalfCheetah
     python benchmarks/gt_planning.py --env Hopper --horizon 100
@@ -46,33 +53,50 @@ def main() -> None:
 
     sim = model.simulator
     m = sim.model
+    evaluated = []  # the candidate sequences of one call, as the planner scored them
+    score = planner._returns
+    planner._returns = lambda observation, candidates: evaluated.append(candidates.clone()) or score(observation, candidates)
+    planner(td.clone())
+    planner._returns = score
+    controls = [c.reshape(-1, args.horizon, m.nu).double().numpy() for c in evaluated]
+
     qpos, qvel = sim.observation.state_from_obs(obs.double().numpy()[None])
     full = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
     start = np.zeros((args.population, mujoco.mj_stateSize(m, full)))
     start[:, 1 : 1 + m.nq], start[:, 1 + m.nq : 1 + m.nq + m.nv] = qpos, qvel
-    control = np.random.default_rng(0).uniform(-1, 1, (args.population, args.horizon * sim.frame_skip, m.nu))
+    physics = [np.repeat(c, sim.frame_skip, axis=1) for c in controls]
     pool = mj_rollout.Rollout(nthread=args.threads)
     datas = [mujoco.MjData(m) for _ in range(args.threads)]
 
     def raw():
-        for _ in range(args.iterations):
-            pool.rollout(m, datas, start, control)
+        for control in physics:
+            pool.rollout(m, datas, start[: len(control)], control)
 
-    t_raw, t_plan = [], []
-    for _ in range(args.repeats):  # interleaved, so machine noise hits both alike
+    def raw_restarted():
+        for control in physics:
+            state = start[: len(control)]
+            for t in range(args.horizon):
+                states, _ = pool.rollout(m, datas, state, control[:, t * sim.frame_skip : (t + 1) * sim.frame_skip])
+                state = np.zeros_like(state)  # qpos and qvel kept, warm start and the rest zeroed
+                state[:, 1 : 1 + m.nq + m.nv] = states[:, -1, 1 : 1 + m.nq + m.nv]
+
+    t_raw, t_restarted, t_plan = [], [], []
+    for _ in range(args.repeats):  # interleaved, so machine noise hits all alike
         t_raw.append(median_seconds(raw, 1))
+        t_restarted.append(median_seconds(raw_restarted, 1))
         t_plan.append(median_seconds(lambda: planner(td.clone()), 1))
-    t_raw, t_plan = float(np.median(t_raw)), float(np.median(t_plan))
+    t_raw, t_restarted, t_plan = (float(np.median(t)) for t in (t_raw, t_restarted, t_plan))
     pool.close()
     steps = args.population * args.horizon * args.iterations
     print(f"{args.env}: population {args.population}, {args.iterations} iterations, horizon {args.horizon}, "
           f"{args.threads} threads, median of {args.repeats}\n")
+    row = lambda name, t: [name, f"{t:.3f}", f"{1 / t:.2f}", f"{steps / t:,.0f}", f"{t_raw / t:.2f}", f"{t_restarted / t:.2f}"]  # noqa: E731
     print(markdown_table(
-        ["path", "s per call", "calls / s", "env-steps / s", "x raw env-steps/s"],
-        [["raw mujoco.rollout (same env-steps)", f"{t_raw:.3f}", f"{1 / t_raw:.2f}", f"{steps / t_raw:,.0f}", "1.00"],
-         ["GT-CEM planning call", f"{t_plan:.3f}", f"{1 / t_plan:.2f}", f"{steps / t_plan:,.0f}", f"{t_raw / t_plan:.2f}"]],
+        ["path", "s per call", "calls / s", "env-steps / s", "x raw env-steps/s", "x restarted env-steps/s"],
+        [row("raw mujoco.rollout (the evaluated sequences)", t_raw),
+         row("raw, restarted per transition", t_restarted),
+         row("GT-CEM planning call", t_plan)],
     ))
-
 
 if __name__ == "__main__":
     main()

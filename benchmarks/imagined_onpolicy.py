@@ -12,6 +12,7 @@ The bare loop is hand-written matmuls with no modules and no TensorDicts; it rec
 from __future__ import annotations
 
 import argparse
+import statistics
 
 import torch
 
@@ -97,8 +98,12 @@ def main() -> None:
         names = ["observation", "action", "action_log_prob", "loc", "scale", ("next", "observation"), ("next", "reward")]
         for name, tensor in zip(names, bare):
             torch.testing.assert_close(ours[name], tensor.reshape(ours[name].shape), rtol=1e-4, atol=1e-4)
-        t_bare = median_seconds(lambda: sync(bare_loop(actor, model, reward, starts, args.horizon, torch.Generator().manual_seed(0))), args.repeats)
-        t_ours = median_seconds(lambda: sync(source.rollout(start_observations=starts)), args.repeats)
+        t_bare, t_ours = [], []
+        for _ in range(args.repeats):  # interleaved, so drifts in machine load hit both alike
+            t_bare.append(median_seconds(
+                lambda: sync(bare_loop(actor, model, reward, starts, args.horizon, torch.Generator().manual_seed(0))), 1))
+            t_ours.append(median_seconds(lambda: sync(source.rollout(start_observations=starts)), 1))
+        t_bare, t_ours = statistics.median(t_bare), statistics.median(t_ours)
     steps = args.rollouts * args.horizon
     print(f"{args.rollouts} rollouts x H={args.horizon}, {args.members} x {'x'.join(map(str, args.hidden))} ReLU members, "
           f"policy {'x'.join(map(str, args.policy_hidden))}, {device}, {torch.get_num_threads()} threads, median of {args.repeats}\n")

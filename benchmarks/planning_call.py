@@ -9,6 +9,8 @@ elites, 5 iterations, horizon 30, 20 particles per candidate, TS-inf propagation
     members' predictions and the planner evaluates each distinct one once (same returns, 1/4 the rows);
   * TorchRL's CEMPlanner on the same ImaginedEnv: it has no particles, so it runs 1 particle with the
     ensemble mean, next to ours at the same 1-particle setting.
+bf16 rows run only where bfloat16 matmuls are native (CUDA, AVX512-BF16 or AMX CPUs); an AVX2 CPU emulates
+them about 30x slower than fp32, and the rows are skipped there.
 
     python benchmarks/planning_call.py                 # about 2 minutes on 2 CPU cores
     python benchmarks/planning_call.py --repeats 5 --particles 20
@@ -23,6 +25,7 @@ from tensordict import TensorDict
 from torchrl.modules import CEMPlanner
 
 from timing import markdown_table, median_seconds
+from torchrl_mbrl.envs.imagined import native_bfloat16
 from torchrl_mbrl.suite import imagined_env
 from torchrl_mbrl.modules import EnsembleWorldModel
 from torchrl_mbrl.planners import CEMOptimizer, MPCPlanner
@@ -84,7 +87,12 @@ def main() -> None:
     torch.manual_seed(0)
     model = EnsembleWorldModel(OBS, ACT, num_members=5, probabilistic=True, propagation="fixed_model", sample_aleatoric=True)
     model.fit_normalizers(torch.randn(1000, OBS), torch.rand(1000, ACT) * 2 - 1, torch.randn(1000, OBS) * 0.1)
-    envs = {False: imagined_env(model, "HalfCheetah"), True: imagined_env(model, "HalfCheetah", autocast=True)}
+    bf16_rows = native_bfloat16("cpu")
+    envs = {False: imagined_env(model, "HalfCheetah")}
+    if bf16_rows:
+        envs[True] = imagined_env(model, "HalfCheetah", autocast=True)
+    else:
+        print("this CPU has no native bfloat16 matmuls (no AVX512-BF16 or AMX): bf16 rows skipped")
     env = envs[False]
     cem = CEMOptimizer(population=args.population, num_elites=args.elites, iterations=args.iterations)
     obs = torch.randn(OBS)
@@ -96,7 +104,7 @@ def main() -> None:
         return lambda: planner(td.clone())
 
     with torch.no_grad():
-        for precision, bf16 in (("fp32", False), ("bf16", True)):
+        for precision, bf16 in (("fp32", False), ("bf16", True))[: 2 if bf16_rows else 1]:
             model.propagation, model.sample_aleatoric = "fixed_model", True
             timings[f"ours {precision}"] = median_seconds(ours(args.particles, bf16), args.repeats)
             timings[f"plain torch {precision}"] = median_seconds(
@@ -116,7 +124,7 @@ def main() -> None:
         timings["TorchRL CEMPlanner, 1 particle, ensemble mean, fp32"] = median_seconds(
             lambda: torchrl_cem(env.reset(TensorDict(observation=obs[None], batch_size=[1]))), args.repeats
         )
-    ref = {"fp32": timings["plain torch fp32"], "bf16": timings["plain torch bf16"]}
+    ref = {"fp32": timings["plain torch fp32"], "bf16": timings.get("plain torch bf16")}
     for name, t in timings.items():
         base = ref["bf16"] if "bf16" in name else ref["fp32"]
         if "1 particle" in name:

@@ -203,41 +203,43 @@ def train(cfg: GPSSettings) -> RunResults:
             first = progress["iteration"] == 0
 
             start = time.perf_counter()
-            cost, sample_costs = QuadraticCost.from_samples(reward, X, U)
-            dynamics_prior.update(X, U)
-            dynamics = dynamics_prior.fit(X, U)
+            with run.timed("model_fit"):  # the local models: the cost's quadratisation, the linear-Gaussian dynamics
+                cost, sample_costs = QuadraticCost.from_samples(reward, X, U)
+                dynamics_prior.update(X, U)
+                dynamics = dynamics_prior.fit(X, U)
             timings["dynamics_fit_s"] = time.perf_counter() - start
             metrics = {}
-            start = time.perf_counter()
-            if first:  # catch the policy up with the initial controller
-                metrics["gps/policy_loss"] = s_step(X, controller.controller)
-            with torch.no_grad():
-                policy_mean = network(X).double()
-            linearization = policy_prior.fit(X, policy_mean, network.covariance.to(**like))
-            timings["s_step_s"] = time.perf_counter() - start
+            with run.timed("policy_update"):  # the C-step's local controllers and the S-step's network
+                start = time.perf_counter()
+                if first:  # catch the policy up with the initial controller
+                    metrics["gps/policy_loss"] = s_step(X, controller.controller)
+                with torch.no_grad():
+                    policy_mean = network(X).double()
+                linearization = policy_prior.fit(X, policy_mean, network.covariance.to(**like))
+                timings["s_step_s"] = time.perf_counter() - start
 
-            start = time.perf_counter()
-            previous: Iteration | None = progress["previous"]
-            mc_cost = float(sample_costs.mean(0).sum())
-            if previous is not None:  # the step size from the previous step's predicted against actual improvement
-                before = (previous.sample_cost if cfg.step_rule == "mc"
-                          else float(expected_cost(previous.policy_linearization, previous.dynamics, previous.cost).sum()))
-                predicted = before - float(expected_cost(previous.controller, previous.dynamics, previous.cost).sum())
-                actual = before - (mc_cost if cfg.step_rule == "mc"
-                                   else float(expected_cost(linearization, dynamics, cost).sum()))
-                progress["step_mult"] = adjust_step_multiplier(predicted, actual, progress["step_mult"],
-                                                               min_multiplier=cfg.min_step_mult, max_multiplier=cfg.max_step_mult)
-            c_step = kl_constrained_lqr(dynamics, cost, linearization, cfg.kl_step * progress["step_mult"] * T,
-                                        eta=progress["eta"], min_eta=cfg.min_eta, max_eta=cfg.max_eta,
-                                        max_iterations=cfg.eta_iterations, tolerance=cfg.kl_tolerance)
-            if not c_step.converged:
-                log.warning("iteration %d: the dual search ended at KL %.3g for a bound of %.3g", progress["iteration"],
-                            c_step.kl, c_step.kl_step)
-            timings["c_step_s"] = time.perf_counter() - start
+                start = time.perf_counter()
+                previous: Iteration | None = progress["previous"]
+                mc_cost = float(sample_costs.mean(0).sum())
+                if previous is not None:  # the step size from the previous step's predicted against actual improvement
+                    before = (previous.sample_cost if cfg.step_rule == "mc"
+                              else float(expected_cost(previous.policy_linearization, previous.dynamics, previous.cost).sum()))
+                    predicted = before - float(expected_cost(previous.controller, previous.dynamics, previous.cost).sum())
+                    actual = before - (mc_cost if cfg.step_rule == "mc"
+                                       else float(expected_cost(linearization, dynamics, cost).sum()))
+                    progress["step_mult"] = adjust_step_multiplier(predicted, actual, progress["step_mult"],
+                                                                   min_multiplier=cfg.min_step_mult, max_multiplier=cfg.max_step_mult)
+                c_step = kl_constrained_lqr(dynamics, cost, linearization, cfg.kl_step * progress["step_mult"] * T,
+                                            eta=progress["eta"], min_eta=cfg.min_eta, max_eta=cfg.max_eta,
+                                            max_iterations=cfg.eta_iterations, tolerance=cfg.kl_tolerance)
+                if not c_step.converged:
+                    log.warning("iteration %d: the dual search ended at KL %.3g for a bound of %.3g", progress["iteration"],
+                                c_step.kl, c_step.kl_step)
+                timings["c_step_s"] = time.perf_counter() - start
 
-            start = time.perf_counter()
-            metrics["gps/policy_loss"] = s_step(X, c_step.controller)
-            timings["s_step_s"] += time.perf_counter() - start
+                start = time.perf_counter()
+                metrics["gps/policy_loss"] = s_step(X, c_step.controller)
+                timings["s_step_s"] += time.perf_counter() - start
 
             controller.load(c_step.controller)
             progress.update(iteration=progress["iteration"] + 1, eta=c_step.eta,

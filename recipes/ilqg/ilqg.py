@@ -154,7 +154,8 @@ def train(cfg: ILQGSettings) -> RunResults:
                     log.warning("rejected %d transitions with non-finite values at env step %d", rejected, run.env_steps)
                 buffer.extend(transitions)
                 start = time.perf_counter()
-                fit = trainer.fit(buffer)
+                with run.timed("model_fit"):  # planning, on the true or the learned model, is acting
+                    fit = trainer.fit(buffer)
                 metrics.update({"model/final_train_loss": fit.train_loss[-1], "time/model_fit_s": time.perf_counter() - start})
             run.log(metrics)
             run.end_of_batch(state)

@@ -19,8 +19,10 @@ hands over between batches):
 The phase is a function of the env step (the schedule is fixed by the config) and is saved with the
 policy that acts in it, so a run killed in any phase resumes there. Logs ``train/episode_return``,
 ``time/planning_s``, ``time/model_fit_s``, ``distill/*``, ``eval/episode_return`` (the cloned policy's
-deterministic episodes after each distillation), the PPO losses, and each phase's seconds
-(``results.metrics["<phase>_s"]``); writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps.
+deterministic episodes after each distillation), the PPO losses, and each schedule phase's seconds
+(``results.metrics["<phase>_s"]``: collection and updates together); the results' ``phase_seconds`` split the
+time by kind of work instead (acting, model_fit, policy_update: cloning and PPO, evaluation, relabelling);
+writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps.
 """
 from __future__ import annotations
 
@@ -209,15 +211,17 @@ def train(cfg: MBMFSettings) -> RunResults:
     def fit_model(transitions) -> dict[str, float]:
         """MBBL's RS refit: a third of the newest batch held out (logged only), the rest trains with the buffer."""
         start = time.perf_counter()
-        fit = trainer.fit(buffer, newest=transitions)
-        buffer.extend(transitions)
+        with run.timed("model_fit"):
+            fit = trainer.fit(buffer, newest=transitions)
+            buffer.extend(transitions)
         return {"model/final_train_loss": fit.train_loss[-1], "time/model_fit_s": time.perf_counter() - start}
 
     def distill() -> dict[str, float]:
         """Clone the demonstrations into the policy's mean; play the clone deterministically on the eval env."""
         start = time.perf_counter()
-        fit = cloning.fit()
-        collector.update_policy_weights_()
+        with run.timed("policy_update"):  # behaviour cloning is the policy's update in these phases
+            fit = cloning.fit()
+            collector.update_policy_weights_()
         metrics = {"distill/train_loss": fit.train_loss[-1], "distill/demonstrations": len(cloning),
                    "time/distill_s": time.perf_counter() - start}
         if fit.val_loss is not None:
@@ -254,18 +258,20 @@ def train(cfg: MBMFSettings) -> RunResults:
                     hand_over_to("initial" if cfg.dagger_actor == "initial" else "actor")
             elif phase == "dagger":
                 start = time.perf_counter()
-                relabelled = batch.select("observation").reshape(-1)
-                relabelled.set("action", expert_actions(planner, relabelled.get("observation"),
-                                                        chunk_size=cfg.relabel_chunk))
+                with run.timed("relabelling"):  # the MPC's actions at the visited states: planning, but not acting
+                    relabelled = batch.select("observation").reshape(-1)
+                    relabelled.set("action", expert_actions(planner, relabelled.get("observation"),
+                                                            chunk_size=cfg.relabel_chunk))
                 metrics["time/relabel_s"] = time.perf_counter() - start
                 cloning.add(relabelled)
                 if cfg.pretrain_whitening:
                     moments.update(relabelled.get("observation"))
                 metrics.update(distill())
             else:
-                metrics.update(ppo.update(batch, step - schedule.ppo_start))
-                moments.update_from(batch)  # the next batch is whitened with every observation so far
-                collector.update_policy_weights_()
+                with run.timed("policy_update"):
+                    metrics.update(ppo.update(batch, step - schedule.ppo_start))
+                    moments.update_from(batch)  # the next batch is whitened with every observation so far
+                    collector.update_policy_weights_()
             if step == schedule.ppo_start and phase != "ppo":  # pretraining done: PPO from the clone
                 hand_over_to("actor")
             now = time.perf_counter()

@@ -174,10 +174,12 @@ def train(cfg: MBMPOSettings) -> RunResults:
             metrics = {"data/rejected_transitions": rejected}
             if not run.done:  # no meta-training after the last real batch: nothing would use it
                 start = time.perf_counter()
-                fit = trainer.fit(buffer)
+                with run.timed("model_fit"):
+                    fit = trainer.fit(buffer)
                 metrics.update({"time/model_fit_s": time.perf_counter() - start, "model/epochs": fit.epochs,
                                 "model/final_train_loss": fit.train_loss[-1]})
-                metrics.update(meta_phase())
+                with run.timed("policy_update"):  # imagined rollouts, adaptation and outer steps
+                    metrics.update(meta_phase())
                 log.info("env step %d: model fit %.1f s (%d epochs), %d MAML steps: imagination %.1f s, adaptation "
                          "%.1f s, outer steps %.1f s; imagined return %.1f before adaptation, %.1f after",
                          run.env_steps, metrics["time/model_fit_s"], fit.epochs, cfg.maml_steps,

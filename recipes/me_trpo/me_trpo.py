@@ -164,15 +164,17 @@ def train(cfg: METRPOSettings) -> RunResults:
             metrics = {"data/rejected_transitions": rejected}
             if not run.done:  # no policy phase after the last real batch: nothing would use it
                 start = time.perf_counter()
-                fit = trainer.fit(buffer)
+                with run.timed("model_fit"):
+                    fit = trainer.fit(buffer)
                 metrics.update({"time/model_fit_s": time.perf_counter() - start, "model/epochs": fit.epochs,
                                 "model/final_train_loss": fit.train_loss[-1]})
                 if fit.val_mse:  # the last validation, mean over members
                     metrics["model/val_mse"] = sum(fit.val_mse[-1]) / len(fit.val_mse[-1])
-                if cfg.reset_log_std:
-                    reset_log_std(actor, cfg.init_log_std)
-                metrics.update(policy_phase())
-                collector.update_policy_weights_()
+                with run.timed("policy_update"):  # the imagined rollouts included
+                    if cfg.reset_log_std:
+                        reset_log_std(actor, cfg.init_log_std)
+                    metrics.update(policy_phase())
+                    collector.update_policy_weights_()
                 log.info("env step %d: model fit %.1f s (%d epochs), %d TRPO steps: imagination %.1f s, updates %.1f s, "
                          "imagined return %.1f", run.env_steps, metrics["time/model_fit_s"], fit.epochs,
                          cfg.trpo_iterations, metrics["time/imagination_s"], metrics["time/policy_update_s"],

@@ -123,9 +123,11 @@ def train(cfg: PILCOSettings) -> RunResults:
             began = time.perf_counter()
             # the generator places the first fit's inducing inputs; seeded by the step, so a resumed run redraws the same
             generator = torch.Generator().manual_seed(model_seed + run.env_steps)
-            bound = model.fit(buffer[:], iterations=cfg.model_iterations, generator=generator)
+            with run.timed("model_fit"):
+                bound = model.fit(buffer[:], iterations=cfg.model_iterations, generator=generator)
             fitted = time.perf_counter()
-            expected_return, evaluations = search_policy(loss, start, cfg.policy_iterations)
+            with run.timed("policy_update"):  # the expected return by moment matching through the GP
+                expected_return, evaluations = search_policy(loss, start, cfg.policy_iterations)
             run.log({"pilco/expected_return": expected_return, "pilco/policy_evaluations": evaluations,
                      "pilco/noise": float(model.gp.noise.detach()), "pilco/model_objective": max(bound, default=float("nan")),
                      "time/model_fit_s": fitted - began, "time/policy_search_s": time.perf_counter() - fitted})

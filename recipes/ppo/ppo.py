@@ -61,9 +61,10 @@ def train(cfg: PPOSettings) -> RunResults:
     with run:
         for batch in run.collect(collector):  # collect one on-policy batch
             run.record(batch)
-            metrics = ppo.update(batch, run.env_steps)  # GAE, then clipped-surrogate and value epochs over minibatches
-            moments.update_from(batch)  # the next batch is whitened with every observation so far
-            collector.update_policy_weights_()
+            with run.timed("policy_update"):
+                metrics = ppo.update(batch, run.env_steps)  # GAE, then clipped-surrogate and value epochs over minibatches
+                moments.update_from(batch)  # the next batch is whitened with every observation so far
+                collector.update_policy_weights_()
             run.log(metrics)
             run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)

@@ -82,8 +82,9 @@ def train(cfg: SACSettings) -> RunResults:
             buffer.extend(batch.reshape(-1))  # store
             if run.env_steps > max(cfg.init_random_steps, cfg.warmup_steps):  # update, utd_ratio steps per env step
                 start, n_updates = time.perf_counter(), max(1, int(cfg.utd_ratio * batch.numel()))
-                for _ in range(n_updates):
-                    metrics = update()
+                with run.timed("policy_update"):
+                    for _ in range(n_updates):
+                        metrics = update()
                 run.log({**metrics, "time/updates_per_s": n_updates / (time.perf_counter() - start)})
             if cfg.eval_every and run.env_steps % cfg.eval_every == 0:  # the deterministic policy, rlkit's eval
                 run.evaluate(actor, eval_env, steps=cfg.eval_steps)

@@ -217,12 +217,13 @@ def train(cfg: ShootingSettings) -> RunResults:
                     log.warning("rejected %d transitions with non-finite values at env step %d", rejected, run.env_steps)
                 metrics["data/rejected_transitions"] = rejected
                 start = time.perf_counter()
-                if cfg.holdout_from == "newest":  # MBBL's RS: hold out from the new batch, then store it
-                    fit = trainer.fit(buffer, newest=transitions)
-                    buffer.extend(transitions)
-                else:
-                    buffer.extend(transitions)  # store
-                    fit = trainer.fit(buffer)  # refit the model on every transition so far
+                with run.timed("model_fit"):  # planning is acting: the collector's time
+                    if cfg.holdout_from == "newest":  # MBBL's RS: hold out from the new batch, then store it
+                        fit = trainer.fit(buffer, newest=transitions)
+                        buffer.extend(transitions)
+                    else:
+                        buffer.extend(transitions)  # store
+                        fit = trainer.fit(buffer)  # refit the model on every transition so far
                 metrics.update({"model/final_train_loss": fit.train_loss[-1],
                                 "time/model_fit_s": time.perf_counter() - start})
             run.log(metrics)

@@ -146,18 +146,20 @@ def train(cfg: SLBOSettings) -> RunResults:
         for _ in range(cfg.inner_rounds):
             start = time.perf_counter()
             if cfg.model_steps:
-                model_loss = trainer.fit(buffer, steps=cfg.model_steps).train_loss[-1]
+                with run.timed("model_fit"):
+                    model_loss = trainer.fit(buffer, steps=cfg.model_steps).train_loss[-1]
             timing["time/model_fit_s"] += time.perf_counter() - start
             for _ in range(cfg.trpo_updates):
-                start = time.perf_counter()
-                batch = source.rollout()
-                timing["time/imagination_s"] += time.perf_counter() - start
-                start = time.perf_counter()
-                with torch.no_grad():
-                    loss.value_estimator(batch)  # bootstraps at the horizon (SLBO's timeouts)
-                stats = loss.update_actor(batch)
-                value_loss = float(fit_value(batch))
-                timing["time/policy_update_s"] += time.perf_counter() - start
+                with run.timed("policy_update"):  # the imagined batch included
+                    start = time.perf_counter()
+                    batch = source.rollout()
+                    timing["time/imagination_s"] += time.perf_counter() - start
+                    start = time.perf_counter()
+                    with torch.no_grad():
+                        loss.value_estimator(batch)  # bootstraps at the horizon (SLBO's timeouts)
+                    stats = loss.update_actor(batch)
+                    value_loss = float(fit_value(batch))
+                    timing["time/policy_update_s"] += time.perf_counter() - start
                 kls.append(float(stats["kl"]))
                 returns.append(float(batch.get(("next", "reward")).sum(-2).mean()))
         metrics = {**timing, "model/final_train_loss": model_loss, "train/loss_critic": value_loss}
@@ -177,8 +179,9 @@ def train(cfg: SLBOSettings) -> RunResults:
             run.record(batch)
             transitions, rejected = drop_nonfinite(batch)  # one NaN row would poison every refit
             buffer.extend(transitions)  # in collection order: the multi-step loss trains on windows of it
-            stored = buffer[:]
-            model.fit_normalizers(stored.get("observation"), stored.get("action"), stored.get(("next", "observation")))
+            with run.timed("model_fit"):  # the model's whitening, refit once per stage
+                stored = buffer[:]
+                model.fit_normalizers(stored.get("observation"), stored.get("action"), stored.get(("next", "observation")))
             moments.update_from(batch)  # the policy's and value's whitening: cumulative over the stages
             metrics = {"data/rejected_transitions": rejected, **policy_phase()}
             collector.update_policy_weights_()

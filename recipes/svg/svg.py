@@ -75,16 +75,18 @@ def train(cfg: SVGSettings) -> RunResults:
 
     def update() -> dict[str, torch.Tensor]:
         batch = buffer.sample()
-        fit = model_loss(batch)  # the model's step first: SVG1Loss reads the model's noise estimates with it fixed
-        (fit["loss_dynamics"] + fit["loss_logvar_bounds"] + fit["loss_weight_decay"]).backward()
-        optim_model.step()
-        optim_model.zero_grad()
-        out = loss(batch)
-        (out["loss_actor"] + out["loss_kl"] + out["loss_value"]).backward()  # the terms share no parameters
-        for optim in (optim_actor, optim_value):
-            optim.step()
-            optim.zero_grad()
-        target_update.step()
+        with run.timed("model_fit"):  # the model's step first: SVG1Loss reads the model's noise estimates with it fixed
+            fit = model_loss(batch)
+            (fit["loss_dynamics"] + fit["loss_logvar_bounds"] + fit["loss_weight_decay"]).backward()
+            optim_model.step()
+            optim_model.zero_grad()
+        with run.timed("policy_update"):
+            out = loss(batch)
+            (out["loss_actor"] + out["loss_kl"] + out["loss_value"]).backward()  # the terms share no parameters
+            for optim in (optim_actor, optim_value):
+                optim.step()
+                optim.zero_grad()
+            target_update.step()
         return {"train/loss_actor": out["loss_actor"], "train/loss_value": out["loss_value"],
                 "train/loss_model": fit["loss_dynamics"], "train/importance_weight": out["importance_weight"],
                 "train/clip_fraction": out["clip_fraction"], "train/kl": out["kl"]}
@@ -99,8 +101,9 @@ def train(cfg: SVGSettings) -> RunResults:
             run.record(batch)
             buffer.extend(batch.reshape(-1))  # store
             if run.env_steps > cfg.warmup_steps:  # update, utd_ratio steps per env step
-                stored = buffer[:]  # re-whiten the model's inputs and targets on the whole buffer, once per batch
-                model.fit_normalizers(stored["observation"], stored["action"], stored["next", "observation"])
+                with run.timed("model_fit"):  # re-whiten the model's inputs and targets on the whole buffer, once per batch
+                    stored = buffer[:]
+                    model.fit_normalizers(stored["observation"], stored["action"], stored["next", "observation"])
                 start, n_updates = time.perf_counter(), max(1, int(cfg.utd_ratio * batch.numel()))
                 for _ in range(n_updates):
                     metrics = update()

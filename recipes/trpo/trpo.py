@@ -90,9 +90,10 @@ def train(cfg: TRPOSettings) -> RunResults:
         for batch in run.collect(collector):  # collect one on-policy batch
             run.record(batch)
             start = time.perf_counter()
-            metrics = update(batch)  # GAE, one natural-gradient step, value epochs
-            moments.update_from(batch)  # the next batch is whitened with every observation so far
-            collector.update_policy_weights_()
+            with run.timed("policy_update"):
+                metrics = update(batch)  # GAE, one natural-gradient step, value epochs
+                moments.update_from(batch)  # the next batch is whitened with every observation so far
+                collector.update_policy_weights_()
             run.log({**metrics, "time/updates_per_s": 1.0 / (time.perf_counter() - start)})
             run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)

@@ -12,8 +12,10 @@ from torchrl_mbrl.bench.__main__ import main
 from torchrl_mbrl.record import RunResults
 
 
-def fake_run(job, final_return: float, *, episode_len: int = 200, seconds_per_action: float = 0.01) -> None:
-    """A finished run of ``job``: 20 episodes climbing linearly to ``final_return``."""
+def fake_run(job, final_return: float, *, episode_len: int = 200, seconds_per_action: float = 0.01,
+             phase_seconds: dict[str, float] | None = None) -> None:
+    """A finished run of ``job``: 20 episodes climbing linearly to ``final_return``; without ``phase_seconds``, as
+    results files were written before the phases were timed."""
     n = job.total_steps // episode_len
     returns = np.linspace(final_return - 100, final_return, n).tolist()
     result = RunResults(job.algo, job.env, job.seed, config={"frames_per_batch": 1000}, total_steps=job.total_steps,
@@ -21,6 +23,14 @@ def fake_run(job, final_return: float, *, episode_len: int = 200, seconds_per_ac
                         episode_returns=returns, episode_lengths=[episode_len] * n, wall_clock_s=360.0 * (job.seed + 1),
                         status="finished", metrics={"action_selection_s": seconds_per_action})
     result.save(f"{job.run_dir}/results.json")
+    if phase_seconds is None:  # an older results file: no field at all
+        data = json.loads(open(f"{job.run_dir}/results.json").read())
+        del data["phase_seconds"]
+        with open(f"{job.run_dir}/results.json", "w") as f:
+            json.dump(data, f)
+    else:
+        result.phase_seconds = phase_seconds
+        result.save(f"{job.run_dir}/results.json")
     with open(f"{job.run_dir}/job.json", "w") as f:
         json.dump({"job": job.to_dict(), "status": "finished", "attempts": 1}, f)
 
@@ -92,6 +102,28 @@ def test_noise_hyperparameter_termination_and_wall_clock_tables(sweep_dir):
     # pets_cem: 0.5 s per action vs Pendulum/CartPole dt of 0.05/0.02 s: not real-time; sac is
     assert "| PETS-CEM | 0.15 h, 500.00 ms/act ✗ | 0.15 h, 500.00 ms/act ✗ | no (no) |" in wall
     assert "| SAC | 0.15 h, 1.00 ms/act ✓ | 0.15 h, 1.00 ms/act ✓ | yes (yes) |" in wall
+    # results without phase_seconds (written before they existed): the section as it was
+    assert "by phase" not in wall and not (out / "wall_clock_phases.csv").exists()
+
+
+def test_the_wall_clock_section_splits_the_time_by_phase(tmp_path):
+    config = load_sweep_config([f"out={tmp_path}", "name=p", "algos=[pets_cem,sac]", "envs=[Pendulum]", "seeds=2",
+                                "total_steps=4000"])
+    for job in expand_grid(config):  # wall-clock 360 s (seed 0) and 720 s (seed 1) for 4000 steps
+        if job.algo == "pets_cem":
+            phases = {"acting": 100.0, "model_fit": 40.0}
+        else:  # seed 1 of SAC has an older results file: left out of the split
+            phases = {"acting": 8.0, "policy_update": 20.0, "evaluation": 4.0, "relabelling": 2.0} if job.seed == 0 else None
+        fake_run(job, 100.0, phase_seconds=phases)
+    out = write_report(tmp_path / "p")
+    wall = (out / "wall_clock.md").read_text()
+    assert "### Seconds per 1,000 env steps, by phase" in wall and wall.strip() in (out / "report.md").read_text()
+    assert "| algorithm | env | steps | total | acting | model_fit | policy_update | evaluation | relabelling | rest |" in wall
+    # per 1,000 steps: PETS-CEM the mean of seeds 90 and 180 s in all, of which 25 acting, 10 fitting; the rest 55 and 145
+    assert "| PETS-CEM | Pendulum | 4,000 | 135 | 25 | 10 | - | - | - | 100 |" in wall
+    assert "| SAC | Pendulum | 4,000 | 90 | 2 | - | 5 | 1 | 0.5 | 81.5 |" in wall
+    rows = {r["algorithm"]: r for r in read_csv(out / "wall_clock_phases.csv")}
+    assert rows["sac"]["seeds"] == "1" and float(rows["pets_cem"]["model_fit_s_per_1000"]) == 10.0
 
 
 def test_curves_per_seed_csv_and_png(sweep_dir):

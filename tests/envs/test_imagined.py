@@ -300,3 +300,20 @@ def test_scheme_b_scores_the_predicted_next_observation_with_no_mask_and_no_pena
     assert not torch.allclose(current, returns), "the default scores the current observation"
     with pytest.raises(ValueError, match="unknown reward_observation 'previous'; valid: current, next"):
         imagined_env(model, "Hopper-ET", reward_observation="previous")
+
+
+def test_bfloat16_autocast_warns_where_the_hardware_emulates_it(monkeypatch):
+    import warnings
+
+    import torchrl_mbrl.envs.imagined as imagined
+
+    native = imagined.native_bfloat16
+    assert native("cuda") and not native("meta")
+    model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(8,))
+    monkeypatch.setattr(imagined, "native_bfloat16", lambda device: False)
+    with pytest.warns(RuntimeWarning, match="without native bfloat16"):
+        imagined_env(model, "Pendulum", autocast=True)
+    monkeypatch.setattr(imagined, "native_bfloat16", lambda device: True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        imagined_env(model, "Pendulum", autocast=True)

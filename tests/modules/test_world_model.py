@@ -189,3 +189,21 @@ def test_bad_input_is_rejected():
         model.predict(torch.zeros(3, OBS), torch.zeros(2, ACT))
     with pytest.raises(ValueError, match="elites"):
         model.set_elites([0, 9])
+
+
+def test_round_robin_members_take_the_transposed_layout_and_agree_with_the_generic_grouping():
+    """The planners' round-robin assignment runs without the sort / scatter; a permutation of the same rows
+    (which takes the generic grouping) gives the same predictions, permuted."""
+    model = _model(num_members=4, probabilistic=True, propagation="fixed_model", hidden_sizes=(32, 32))
+    model.set_elites([0, 1, 3])
+    obs, act = torch.randn(6, 5, OBS), torch.rand(6, 5, ACT)
+    members = model.assign_members((6, 5))
+    assert members.reshape(-1)[:6].tolist() == [0, 1, 3, 0, 1, 3]
+    ref = model.predict(obs, act, members=members)
+    perm = torch.randperm(30)
+    flat = lambda t: t.reshape(30, -1)[perm]  # noqa: E731
+    permuted = model.predict(flat(obs), flat(act), members=members.reshape(30)[perm])
+    torch.testing.assert_close(permuted, flat(ref))
+    tagged = _member_tagged(model)  # and each row really went through its own member
+    delta = tagged.predict(obs, act, members=members) - obs
+    torch.testing.assert_close(delta[..., 0], members.float() + 1)

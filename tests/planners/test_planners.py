@@ -162,6 +162,7 @@ def test_particles_the_model_cannot_merge_are_all_evaluated():
     assert calls == [torch.Size([2, 8, 6, 3])]
 
 
+@pytest.mark.filterwarnings("ignore:autocast=True on a cpu without native bfloat16")
 def test_bfloat16_planning_is_the_env_setting_and_matches_float32():
     torch.manual_seed(0)
     model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(32,))

@@ -211,3 +211,91 @@ def test_wandb_ids_are_unique_per_run_folder_and_stable_across_resumes(tmp_path,
         Run(tmp_path / folder, algorithm="sac", env="Pendulum", seed=0, total_steps=10, logger="wandb", resume=resume)
     ids = [m["id"] for m in made]
     assert ids[0] == ids[1] != ids[2] and all(m["resume"] == "allow" for m in made)
+
+
+class FakeClock:
+    """``time.perf_counter`` under the test's control: the phases' seconds become exact."""
+
+    def __init__(self):
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def advance(self, seconds: float) -> None:
+        self.now += seconds
+
+
+def _slow_collector(clock, seconds_per_batch: float, steps: int = 10):
+    while True:  # what a collector does on next(): step the env (here, only time passes)
+        clock.advance(seconds_per_batch)
+        yield _batch([1.0] * steps, [False] * (steps - 1) + [True])
+
+
+def _timed_loop(run, clock, batches: int) -> None:
+    collect = iter(run.collect(_slow_collector(clock, 0.25)))
+    for _ in range(batches):
+        run.record(next(collect))
+        with run.timed("policy_update"):
+            clock.advance(2.0)
+            with run.timed("evaluation"):  # nested: counted once, as evaluation
+                clock.advance(1.0)
+            clock.advance(0.5)
+        clock.advance(0.125)  # bookkeeping no phase claims
+
+
+def test_phase_seconds_count_each_second_once_and_stay_within_the_wall_clock(tmp_path, monkeypatch):
+    clock = FakeClock()
+    monkeypatch.setattr("time.perf_counter", clock)
+    run = _run(tmp_path, logger="none", frames_per_batch=10)
+    _timed_loop(run, clock, batches=4)
+    run.save_results()
+    saved = RunResults.load(tmp_path / "run" / "results.json")
+    assert saved.phase_seconds == {"acting": 1.0, "policy_update": 10.0, "evaluation": 4.0}
+    assert saved.wall_clock_s == pytest.approx(4 * (0.25 + 3.5 + 0.125))
+    assert sum(saved.phase_seconds.values()) <= saved.wall_clock_s
+    with pytest.raises(ValueError, match="phase names are lowercase words joined by '_'.*got 'Policy update'"):
+        with run.timed("Policy update"):
+            pass
+
+
+def test_phase_seconds_survive_a_resume_as_the_wall_clock_does(tmp_path, monkeypatch):
+    clock = FakeClock()
+    monkeypatch.setattr("time.perf_counter", clock)
+    run = _run(tmp_path, logger="none", frames_per_batch=10)
+    _timed_loop(run, clock, batches=2)
+    run.checkpoint({})
+    at_checkpoint = run.phase_seconds
+    _timed_loop(run, clock, batches=1)  # lost with the resume, as its env steps are
+    resumed = _run(tmp_path, logger="none", frames_per_batch=10, resume=True)
+    assert resumed.restore({})
+    assert resumed.phase_seconds == at_checkpoint == {"acting": 0.5, "policy_update": 5.0, "evaluation": 2.0}
+    _timed_loop(resumed, clock, batches=2)
+    resumed.save_results()
+    saved = RunResults.load(tmp_path / "run" / "results.json")
+    assert saved.phase_seconds == {"acting": 1.0, "policy_update": 10.0, "evaluation": 4.0}
+    assert sum(saved.phase_seconds.values()) <= saved.wall_clock_s == pytest.approx(4 * 3.875)
+
+
+def test_results_and_checkpoints_from_before_the_phases_still_load(tmp_path):
+    import json
+
+    run = _run(tmp_path, logger="none")
+    run.record(_batch([1, 1], [False, True]))
+    run.checkpoint({})
+    path = tmp_path / "run" / "results.json"
+    data = json.loads(path.read_text())
+    del data["phase_seconds"]
+    path.write_text(json.dumps(data))
+    assert RunResults.load(path).phase_seconds == {}
+    # a checkpoint of that time: no phase totals, a pickled results object without the field
+    payload = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
+    del payload["phase_seconds"]
+    del payload["results"].__dict__["phase_seconds"]
+    torch.save(payload, tmp_path / "run" / "checkpoint.pt")
+    resumed = _run(tmp_path, logger="none", resume=True)
+    assert resumed.restore({}) and resumed.phase_seconds == {} and resumed.results.phase_seconds == {}
+    with resumed.timed("model_fit"):
+        pass
+    resumed.save_results()
+    assert list(RunResults.load(path).phase_seconds) == ["model_fit"]

@@ -274,3 +274,23 @@ def test_validation_every_k_epochs_with_patience_in_epochs_and_the_last_weights_
     assert result.best_val_mse[0] == min(history)
     assert history.index(min(history)) < len(history) - 1, history
     assert any(not torch.equal(a, b) for a, b in zip(best.parameters(), last.parameters()))
+
+
+def test_the_default_optimiser_is_fused_adam_and_fits_as_the_plain_one():
+    """The default Adam runs its fused kernel where the parameters allow it (a per-step cost of PETS-sized
+    fits), and fits the same model as the for-loop Adam up to float rounding; minibatches come out the same."""
+    data = pendulum_transitions(600)
+
+    def fit(optimizer):
+        torch.manual_seed(0)
+        model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(16,), probabilistic=True)
+        trainer = DynamicsTrainer(model, optimizer=optimizer and optimizer(model), batch_size=32, epochs=3,
+                                  holdout_ratio=0.0, seed=0)
+        return trainer, trainer.fit(data), model
+
+    trainer, fused, model = fit(None)
+    assert trainer.optimizer.defaults["fused"]
+    _, plain, plain_model = fit(lambda m: torch.optim.Adam(m.parameters(), lr=1e-3, foreach=False))
+    assert fused.train_loss == pytest.approx(plain.train_loss, rel=1e-4)
+    for a, b in zip(model.parameters(), plain_model.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)

@@ -7,7 +7,8 @@ Writes, under ``<sweep>/report/`` (or ``out=``):
     noise.md / .csv           noisy envs (sigma_o, sigma_a), per env
     hyperparameters.md / .csv the hyper-parameter grid (e.g. planning horizon x population)
     termination.md / .csv     the early-termination schemes A-E
-    wall_clock.md / .csv      hours per run and the real-time test
+    wall_clock.md / .csv      hours per run and the real-time test; where the runs timed their phases, the
+                              seconds per 1,000 env steps of each phase (wall_clock_phases.csv)
     curves/<env>.png          learning curves of the algorithms, mean over seeds, the seeds' range shaded
     curves/<algo>_<env>_variants.png   the same for the variants (noise, scheme, grid point) of one algorithm
     curves/<algo>/<env>/<variant>.csv   per-seed curves: step,return,seed
@@ -35,6 +36,7 @@ from torchrl_mbrl.bench.metrics import action_seconds, final_performance, learni
 from torchrl_mbrl.suite import ENV_NAMES, env_spec
 from torchrl_mbrl.record import RunResults
 from torchrl_mbrl.record.results import DamagedFileError, read_json
+from torchrl_mbrl.record.timing import PHASES
 
 __all__ = ["RunRecord", "collect_runs", "display_name", "paper_results", "write_report"]
 
@@ -319,6 +321,38 @@ def wall_clock_table(records: list[RunRecord]):
     return text, ["algorithm", "env", "hours", "action_s", "env_dt", "real_time", "total_steps", "paper_hours"], csv_rows
 
 
+def phase_table(records: list[RunRecord]):
+    """Seconds per 1,000 env steps of each phase of the loop (``results.phase_seconds``), mean over seeds; the
+    rest is the wall-clock time no phase claims (setup, bookkeeping, checkpoints). Only runs that timed their
+    phases (results written before ``phase_seconds`` existed have none) are shown."""
+    timed = [r for r in records if not r.axes and r.status == "finished" and r.results.phase_seconds
+             and r.results.env_steps > 0]
+    if not timed:
+        return None
+    extra = sorted({p for r in timed for p in r.results.phase_seconds} - set(PHASES))  # a recipe's own phases
+    phases = [*PHASES, *extra]
+    rows, csv_rows = [], []
+    for algo in _algo_order({r.algo for r in timed}):
+        for env in _env_order({r.env for r in timed if r.algo == algo}):
+            runs = [r for r in timed if (r.algo, r.env) == (algo, env)]
+            per_run = []  # each run's seconds per 1,000 env steps: total, each phase, rest
+            for res in (r.results for r in runs):
+                seconds = [res.wall_clock_s, *(res.phase_seconds.get(p, 0.0) for p in phases),
+                           res.wall_clock_s - sum(res.phase_seconds.values())]
+                per_run.append([x / res.env_steps * 1000 for x in seconds])
+            total, *split, rest = np.mean(per_run, axis=0).tolist()
+            rows.append([display_name(algo), env, _steps_label(runs), f"{total:.3g}",
+                         *(f"{x:.3g}" if x else "-" for x in split), f"{rest:.3g}"])
+            csv_rows.append([algo, env, len(runs), total, *split, rest])
+    text = ("Where the time goes: seconds per 1,000 env steps of each phase of the loop, mean over seeds (acting: the "
+            "collector, env steps plus the policy or planner; model_fit: dynamics or GP fitting; policy_update: "
+            "policy, value or actor-critic optimisation, imagined rollouts included; evaluation: deterministic "
+            "evaluation episodes; rest: what no phase claims, setup and checkpoints included).\n\n"
+            + _markdown(["algorithm", "env", "steps", "total", *phases, "rest"], rows))
+    return text, ["algorithm", "env", "seeds", "total_s_per_1000", *(f"{p}_s_per_1000" for p in phases),
+                  "rest_s_per_1000"], csv_rows
+
+
 # ---- curves --------------------------------------------------------------------------------------------------
 def write_curves(records: list[RunRecord], out: Path) -> list[Path]:
     """Per-seed curve CSVs for every (algorithm, env, variant), and one PNG per env of the base variants."""
@@ -432,6 +466,12 @@ def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, window
         "termination": ("Early termination", termination_table(records, window)),
         "wall_clock": ("Wall-clock time", wall_clock_table(records)),
     }
+    phases = phase_table(records)
+    if phases is not None:  # the per-phase split, inside the wall-clock section (its own CSV)
+        text, header, rows = phases
+        _write_csv(out / "wall_clock_phases.csv", header, rows)
+        title, wall = tables["wall_clock"]
+        tables["wall_clock"] = (title, (wall[0] + "\n\n### Seconds per 1,000 env steps, by phase\n\n" + text, *wall[1:]))
     for name, (title, table) in tables.items():
         if table is None:
             continue

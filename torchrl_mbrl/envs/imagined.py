@@ -15,6 +15,7 @@ The dynamics-model contract (learned ensembles, the true simulator, or any modul
 from __future__ import annotations
 
 import inspect
+import warnings
 from collections.abc import Callable
 from typing import Literal, get_args
 
@@ -26,7 +27,7 @@ from torchrl.data import Bounded, Categorical, Composite, TensorSpec, Unbounded
 from torchrl.envs import EnvBase
 from torchrl.envs.model_based import ModelBasedEnvBase
 
-__all__ = ["REWARD_OBSERVATIONS", "TERMINATION_HANDLING", "ImaginedEnv", "TerminationHandling"]
+__all__ = ["REWARD_OBSERVATIONS", "TERMINATION_HANDLING", "ImaginedEnv", "TerminationHandling", "native_bfloat16"]
 
 TerminationHandling = Literal["ignore", "mask", "penalty"]
 TERMINATION_HANDLING: tuple[str, ...] = get_args(TerminationHandling)
@@ -34,6 +35,19 @@ REWARD_OBSERVATIONS = ("current", "next")
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 TerminationFn = Callable[[torch.Tensor], torch.Tensor]
+
+
+def native_bfloat16(device: torch.device | str) -> bool:
+    """Whether ``device`` runs bfloat16 matmuls natively: CUDA, or a CPU with AVX512-BF16 or AMX tiles.
+
+    Elsewhere (e.g. an AVX2-only CPU) PyTorch emulates them, tens of times slower than float32 (measured 30x
+    for a PETS planning call on an AVX2 AMD EPYC), so bfloat16 autocast is a slowdown there, not a speed-up.
+    """
+    device = torch.device(device)
+    if device.type != "cpu":
+        return device.type == "cuda"
+    cpu = torch.cpu
+    return bool(getattr(cpu, "_is_avx512_bf16_supported", lambda: False)() or getattr(cpu, "_is_amx_tile_supported", lambda: False)())
 
 
 def _plain_positional(module: TensorDictModuleBase) -> bool:
@@ -169,6 +183,12 @@ class ImaginedEnv(ModelBasedEnvBase):
         self.termination_penalty = float(termination_penalty)
         self.reward_observation = reward_observation
         self.autocast = bool(autocast)
+        if self.autocast and not native_bfloat16(self.device):
+            warnings.warn(
+                f"autocast=True on a {self.device.type} without native bfloat16 matmuls: imagination will run tens "
+                "of times slower than in float32 (see torchrl_mbrl.envs.imagined.native_bfloat16)",
+                RuntimeWarning, stacklevel=2,
+            )
 
         if start_observations is not None and start_observations.shape[-1:] != (self.observation_dim,):
             raise ValueError(

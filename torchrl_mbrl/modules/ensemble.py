@@ -122,11 +122,15 @@ class EnsembleMLP(nn.Module):
         only those members; the leading dim is then E.
         ``with_logvar=False`` skips the log-variance (returned as None) when only means are needed.
         """
-        *hidden, last = self.layers
         activation = self.act if torch.is_grad_enabled() else self.act_inplace
-        for layer in hidden:
-            x = activation(layer(x, members))
-        out = last(x, members)
+        last = len(self.layers) - 1
+        for i, layer in enumerate(self.layers):
+            # EnsembleLinear's math inline: a module call per layer costs more than the layer's own matmul at
+            # the small batches of on-policy imagination (benchmarks/imagined_onpolicy.py)
+            x = EnsembleLinear.forward(layer, x, members)
+            if i < last:
+                x = activation(x)
+        out = x
         if not self.probabilistic:
             return out, None
         if not with_logvar:

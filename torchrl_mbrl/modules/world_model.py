@@ -359,6 +359,14 @@ class EnsembleWorldModel(TensorDictModuleBase):
                 raise ValueError(f"member indices must be elites {self.elites.tolist()}, got {[member]}")
             mean, logvar = self.net(x.unsqueeze(0), slice(member, member + 1), with_logvar=self._needs_logvar())
             return self._sample(mean.float(), None if logvar is None else logvar.float(), generator)[0]
+        # assign_members's round-robin (the planners' layout: row r on elite r % E) is already member-major
+        # under a transposed view: no sort, gather or scatter (about 6% of a PETS planning call)
+        elites = self.elites.numel()
+        if n > elites and n % elites == 0 and torch.equal(members.view(-1, elites), self.elites.expand(n // elites, elites)):
+            block = x.view(n // elites, elites, x.shape[-1]).transpose(0, 1)
+            mean, logvar = self.net(block, self._elite_subset(), with_logvar=self._needs_logvar())
+            out = self._sample(mean.float(), None if logvar is None else logvar.float(), generator)
+            return out.transpose(0, 1).reshape(n, out.shape[-1])
         slot_of = torch.full((self.num_members,), -1, dtype=torch.long, device=x.device)
         slot_of[self.elites] = torch.arange(self.elites.numel(), device=x.device)
         slots = slot_of[members]

@@ -63,6 +63,10 @@ class RunResults:
     says which stream the paper's metric and the learning curves use: ``"train"`` (the training episodes, as
     MBBL reported its own algorithms) or ``"eval"`` (as rlkit reported SAC and TD3).
 
+    ``phase_seconds`` splits ``wall_clock_s`` by phase of the recipe's loop (``Run.timed``; the names in
+    :data:`~torchrl_mbrl.record.timing.PHASES`, plus any a recipe adds), each second counted once; what no phase
+    claims (setup, bookkeeping, checkpoints) is the rest. Results written before it existed load with ``{}``.
+
     Examples:
         >>> r = RunResults("sac", "Pendulum", 0, total_steps=600, env_steps=600,
         ...                episode_steps=[200, 400, 600], episode_returns=[-10.0, 50.0, 150.0])
@@ -84,6 +88,7 @@ class RunResults:
     eval_lengths: list[int] = field(default_factory=list)
     metric_stream: str = "train"
     wall_clock_s: float = 0.0
+    phase_seconds: dict[str, float] = field(default_factory=dict)
     status: str = "running"
     error: str | None = None
     versions: dict = field(default_factory=dict)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import logging
 import math
@@ -9,8 +10,9 @@ import os
 import re
 import random
 import time
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import torch
@@ -24,7 +26,7 @@ from tqdm.auto import tqdm
 from torchrl_mbrl.envs.transforms import env_state_dict, load_env_state_dict
 
 from torchrl_mbrl.record.results import RunResults, library_versions
-from torchrl_mbrl.record.timing import ActionTimer
+from torchrl_mbrl.record.timing import ActionTimer, PhaseTimer
 
 __all__ = ["LOGGERS", "METRIC_STREAMS", "Run"]
 
@@ -109,6 +111,14 @@ def _leaves(tree: dict):
         yield from _leaves(v) if isinstance(v, dict) else (v,)
 
 
+def _with_missing_fields(results: RunResults) -> RunResults:
+    """A results object unpickled from an older checkpoint, given the defaults of the fields added since."""
+    for f in dataclasses.fields(RunResults):
+        if not hasattr(results, f.name):
+            setattr(results, f.name, f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default)
+    return results
+
+
 def wandb_run_id(run_dir: str | os.PathLike, name: str) -> str:
     """A wandb run id unique to ``run_dir`` and stable across resumes: ``name`` plus a digest of the folder.
 
@@ -141,6 +151,10 @@ class Run:
     and advances the progress bar (or a periodic log line without a terminal). :meth:`checkpoint` saves
     the ``state_dict()`` of every object it is given plus the RNG states and the run's own position;
     :meth:`restore` loads them back, truncates the logs to the checkpoint, and returns True.
+
+    :meth:`timed` splits the wall-clock time by phase of the loop (the results' ``phase_seconds``):
+    :meth:`collect` times the collector's batches as ``"acting"``, :meth:`evaluate` its episodes as
+    ``"evaluation"``, and the recipe wraps its fits and updates (``with run.timed("model_fit"): ...``).
 
     Args:
         run_dir: the run's directory.
@@ -204,6 +218,7 @@ class Run:
         self._carry_length: torch.Tensor | None = None
         self._elapsed = 0.0
         self._started = time.perf_counter()
+        self._phases = PhaseTimer()
         self.logger = self._make_logger(logger, wandb_project, wandb_group, wandb_mode)
         self._progress = None
         self._show_progress = progress
@@ -234,6 +249,11 @@ class Run:
     @property
     def done(self) -> bool:
         return self.env_steps >= self.results.total_steps
+
+    @property
+    def elapsed(self) -> float:
+        """Wall-clock seconds of the run so far, across resumes (the results' ``wall_clock_s``)."""
+        return self._elapsed + time.perf_counter() - self._started
 
     @property
     def collector_frames(self) -> int:
@@ -313,8 +333,7 @@ class Run:
         return finished
 
     def _update_progress(self, steps: int) -> None:
-        elapsed = self._elapsed + time.perf_counter() - self._started
-        fps = self.env_steps / max(elapsed, 1e-9)
+        fps = self.env_steps / max(self.elapsed, 1e-9)
         last = self.results.episode_returns[-1] if self.results.episode_returns else float("nan")
         if self._show_progress:
             if self._progress is None:
@@ -332,10 +351,11 @@ class Run:
         sampled, as SLBO evaluated) on ``env`` (not the training env) for up to ``steps`` env steps, episode
         after episode, as rlkit's evaluation did: an episode cut short by the step budget is dropped. The
         complete episodes are recorded at the current training step (``eval/episode_return``, the results'
-        ``eval_*``); their returns are returned."""
+        ``eval_*``); their returns are returned. The time is the run's ``"evaluation"`` phase."""
         horizon = getattr(env, "horizon", None) or steps
         returns, remaining = [], steps
-        with set_exploration_type(ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM):
+        mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+        with self.timed("evaluation"), set_exploration_type(mode):
             while remaining > 0:
                 episode = env.rollout(min(remaining, horizon), policy, break_when_any_done=True)
                 remaining -= episode.numel()
@@ -349,6 +369,23 @@ class Run:
         self.save_results()
         return returns
 
+    @contextmanager
+    def timed(self, phase: str) -> Iterator[None]:
+        """Add the seconds spent inside the block to ``phase``'s total (the results' ``phase_seconds``, kept
+        across resumes like the wall-clock time). The recipes use :data:`~torchrl_mbrl.record.timing.PHASES`:
+        ``"acting"`` (:meth:`collect`'s own), ``"model_fit"``, ``"policy_update"`` and ``"evaluation"``
+        (:meth:`evaluate`'s own), and may add names of their own.
+
+        Blocks may nest; each second counts once, in the innermost block (an evaluation inside a timed
+        update is evaluation time, not update time), so the totals never exceed the wall-clock time."""
+        with self._phases.timed(phase):
+            yield
+
+    @property
+    def phase_seconds(self) -> dict[str, float]:
+        """Seconds per phase so far (the closed :meth:`timed` blocks), across resumes."""
+        return self._phases.state_dict()
+
     def time_actions(self, policy):
         """Wrap the collector's policy in an :class:`ActionTimer`; the results file then reports its mean
         seconds per action (``metrics["action_selection_s"]``), across resumes."""
@@ -356,7 +393,8 @@ class Run:
         return self._action_timer
 
     def save_results(self) -> None:
-        self.results.wall_clock_s = self._elapsed + time.perf_counter() - self._started
+        self.results.wall_clock_s = self.elapsed
+        self.results.phase_seconds = self._phases.state_dict()
         if self._action_timer is not None:
             seconds = self._timed_before[0] + self._action_timer.seconds
             calls = self._timed_before[1] + self._action_timer.calls
@@ -376,7 +414,8 @@ class Run:
             "rng": _rng_state(),
             "results": self.results,
             "carry": (self._carry_return, self._carry_length),
-            "elapsed": self._elapsed + time.perf_counter() - self._started,
+            "elapsed": self.elapsed,
+            "phase_seconds": self._phases.state_dict(),  # taken with the elapsed time: their sum stays below it
         }
         tmp = self.checkpoint_path.with_suffix(".tmp")
         torch.save(payload, tmp)
@@ -429,7 +468,7 @@ class Run:
                 state[name] = saved
         _set_rng_state(payload["rng"])
         requested = self.results
-        self.results = payload["results"]
+        self.results = _with_missing_fields(payload["results"])
         self.results.total_steps, self.results.config = requested.total_steps, requested.config
         metrics = self.results.metrics
         self._timed_before = (metrics.get("action_selection_total_s", 0.0), metrics.get("action_selections", 0))
@@ -439,6 +478,7 @@ class Run:
             self._carry_return.zero_()
             self._carry_length.zero_()
         self._elapsed = payload["elapsed"]
+        self._phases.load_state_dict(payload.get("phase_seconds", {}))  # {}: a checkpoint from before the phases
         self._started = time.perf_counter()
         if self.checkpoint_every:
             self._next_checkpoint = (self.env_steps // self.checkpoint_every + 1) * self.checkpoint_every
@@ -474,7 +514,7 @@ class Run:
     #     with run:
     #         for batch in run.collect(collector):   # until total_steps (nothing for a finished run)
     #             run.record(batch)                 # env steps, finished episodes, progress
-    #             ...                               # store, fit, update: the algorithm
+    #             ...                               # store, fit, update: the algorithm, in run.timed(...) blocks
     #             run.log(metrics)
     #             run.end_of_batch(state)           # checkpoint when due
     #         return run.close(collector, state)
@@ -486,7 +526,9 @@ class Run:
         The collector must be built with ``frames_per_batch=run.collector_frames``: its batches are joined
         (along time) into the run's. A recipe with a schedule of its own (phases of different batch sizes)
         passes ``batch_end``, the env step at which the batch starting at a given step ends, and builds its
-        collector with a ``frames_per_batch`` that divides every such batch."""
+        collector with a ``frames_per_batch`` that divides every such batch.
+
+        The time spent inside the collector (env steps plus the policy or planner) is the ``"acting"`` phase."""
         if self.done:
             log.info("%s has already run its %d env steps: nothing to do", self.dir, self.results.total_steps)
             return
@@ -501,7 +543,12 @@ class Run:
 
         step, parts = self.env_steps, []
         end = batch_end(step)
-        for part in collector:
+        batches = iter(collector)
+        while True:
+            with self.timed("acting"):  # the collector's own time: env steps plus the policy or planner
+                part = next(batches, None)
+            if part is None:
+                return
             parts.append(part)
             step += part.numel()
             if step > end:

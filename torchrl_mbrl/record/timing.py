@@ -1,12 +1,23 @@
-"""Timing a policy's action selection, for the paper's real-time test (is acting faster than the env's dt?)."""
+"""Timing a run: a policy's action selection, for the paper's real-time test (is acting faster than the env's dt?),
+and the seconds a run spends in each phase of its loop (acting, model fitting, policy updates, evaluation)."""
 from __future__ import annotations
 
+import re
 import time
+from contextlib import contextmanager
+from typing import Iterator
 
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["ActionTimer"]
+__all__ = ["ActionTimer", "PHASES", "PhaseTimer"]
+
+#: The phases every recipe's loop is split into (``Run.timed``): the collector's batches (env steps plus the policy
+#: or planner), dynamics / GP model fitting, policy, value or actor-critic optimisation (the imagined rollouts it
+#: trains on included), and deterministic evaluation episodes (``Run.evaluate``). A recipe may add its own name
+#: for work that is none of these (MB-MF's ``"relabelling"``: DAgger's planner labelling visited states).
+PHASES = ("acting", "model_fit", "policy_update", "evaluation")
+_PHASE_NAME = re.compile(r"[a-z][a-z0-9_]*")
 
 
 class ActionTimer(TensorDictModuleBase):
@@ -53,3 +64,53 @@ class ActionTimer(TensorDictModuleBase):
         seconds, calls = self.seconds - self._lap[0], self.calls - self._lap[1]
         self._lap = (self.seconds, self.calls)
         return seconds / calls if calls else None
+
+
+class PhaseTimer:
+    """Seconds spent in each named phase, accumulated over ``with timer.timed(phase):`` blocks.
+
+    Phases may nest, and each second is counted once, in the innermost open phase: an evaluation inside a
+    timed policy update adds to ``"evaluation"`` only, and the update's total is its own time without it. The
+    totals therefore never add up to more than the wall-clock time the blocks span.
+
+    Examples:
+        >>> timer, start = PhaseTimer(), time.perf_counter()
+        >>> with timer.timed("policy_update"):
+        ...     time.sleep(0.03)
+        ...     with timer.timed("evaluation"):
+        ...         time.sleep(0.01)
+        >>> span = time.perf_counter() - start
+        >>> sorted(timer.seconds), timer.seconds["policy_update"] >= 0.03, sum(timer.seconds.values()) <= span
+        (['evaluation', 'policy_update'], True, True)
+        >>> with timer.timed("Model fit"):
+        ...     pass
+        Traceback (most recent call last):
+        ...
+        ValueError: phase names are lowercase words joined by '_' (e.g. model_fit), got 'Model fit'
+    """
+
+    def __init__(self, seconds: dict[str, float] | None = None):
+        self.seconds: dict[str, float] = dict(seconds or {})
+        self._open: list[list] = []  # [phase, start, seconds of the phases nested in it]
+
+    @contextmanager
+    def timed(self, phase: str) -> Iterator[None]:
+        if not isinstance(phase, str) or not _PHASE_NAME.fullmatch(phase):
+            raise ValueError(f"phase names are lowercase words joined by '_' (e.g. model_fit), got {phase!r}")
+        entry = [phase, time.perf_counter(), 0.0]
+        self._open.append(entry)
+        try:
+            yield
+        finally:
+            self._open.pop()
+            spent = time.perf_counter() - entry[1]
+            self.seconds[phase] = self.seconds.get(phase, 0.0) + spent - entry[2]  # its own time, not its inner phases'
+            if self._open:
+                self._open[-1][2] += spent
+
+    def state_dict(self) -> dict[str, float]:
+        """The totals of the closed blocks (an open block counts once it closes)."""
+        return dict(self.seconds)
+
+    def load_state_dict(self, seconds: dict[str, float]) -> None:
+        self.seconds = dict(seconds)

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import ReplayBuffer
 
@@ -64,6 +64,32 @@ def drop_nonfinite(
     return (flat[~bad] if n_bad else flat), n_bad
 
 
+def _default_adam(params, lr: float) -> torch.optim.Adam:
+    """Adam with its fused kernel where every parameter allows it (floating point, on CPU or CUDA): one kernel
+    per step instead of a dozen small ops per parameter, the same update up to float rounding. PETS-sized
+    fits take millions of steps of a few milliseconds each, so this is 10-15% of their wall-clock
+    (``benchmarks/dynamics_fit.py``)."""
+    params = list(params)
+    fused = all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in params)
+    return torch.optim.Adam(params, lr=lr, fused=fused or None)
+
+
+def _row_gatherer(rows: TensorDictBase):
+    """``index -> rows[index]`` for a flat TensorDict of tensors, indexing its leaves directly: the same
+    TensorDict at about half the cost of TensorDict indexing, which counts at a few milliseconds per step."""
+    leaves = [(key, rows.get(key)) for key in rows.keys(include_nested=True, leaves_only=True)]
+    if rows.batch_dims != 1 or any(not isinstance(value, torch.Tensor) for _, value in leaves):
+        return rows.__getitem__
+
+    def gather(index: torch.Tensor) -> TensorDictBase:
+        out = TensorDict(batch_size=index.shape, device=rows.device)
+        for key, value in leaves:
+            out.set(key, value[index])
+        return out
+
+    return gather
+
+
 class DynamicsTrainer:
     """Fits an :class:`~torchrl_mbrl.modules.EnsembleWorldModel` on the transitions of a replay buffer.
 
@@ -81,7 +107,8 @@ class DynamicsTrainer:
     Args:
         model: the ensemble to fit.
         loss: the loss module (default :class:`~torchrl_mbrl.objectives.DynamicsLoss` of ``model``).
-        optimizer: a torch optimiser over the model's parameters (default Adam, ``lr``).
+        optimizer: a torch optimiser over the model's parameters (default: Adam at ``lr``, fused where the
+            device allows).
         lr: learning rate of the default optimiser.
         batch_size: rows per member per gradient step.
         epochs: the most epochs per fit.
@@ -161,7 +188,7 @@ class DynamicsTrainer:
         self.model = model
         self.loss = loss if loss is not None else DynamicsLoss(model)
         self.lr = lr
-        self.optimizer = optimizer if optimizer is not None else torch.optim.Adam(model.parameters(), lr=lr)
+        self.optimizer = optimizer if optimizer is not None else _default_adam(model.parameters(), lr)
         self._custom_optimizer = optimizer is not None
         self.batch_size, self.epochs = batch_size, epochs
         self.holdout_ratio, self.max_holdout = holdout_ratio, max_holdout
@@ -231,13 +258,14 @@ class DynamicsTrainer:
         if self.refit_normalizers if refit_normalizers is None else refit_normalizers:
             model.fit_normalizers(train.get(obs_key), train.get(act_key), train.get(next_key), self._reward(train))
         if self.reset_optimizer and not self._custom_optimizer:
-            self.optimizer = torch.optim.Adam(model.parameters(), lr=self.lr)
+            self.optimizer = _default_adam(model.parameters(), self.lr)
         n_train = train.shape[0]
         member_rows = self.member_rows(n_train)
         device = next(model.parameters()).device
         if data_device != device:  # the only copy of the data: none when buffer and model share a device
             train, val = train.to(device), val.to(device)
 
+        gather = _row_gatherer(train)
         result = FitResult(epochs=0)
         best = self._val_mse(val) if n_val else None
         best_state = self._snapshot() if n_val else None
@@ -248,13 +276,13 @@ class DynamicsTrainer:
         while remaining is not None and remaining > 0 or remaining is None and result.epochs < max_epochs:
             shuffle = torch.argsort(torch.rand(k, n_train, generator=self.generator), dim=1)
             order = member_rows.gather(1, shuffle).to(device)
-            total, batches = 0.0, 0
+            total, batches = torch.zeros((), device=device), 0
             for start in range(0, n_train, self.batch_size):
                 if remaining is not None:
                     if remaining == 0:
                         break
                     remaining -= 1
-                batch = train[order[:, start : start + self.batch_size]]  # (K, B) rows
+                batch = gather(order[:, start : start + self.batch_size])  # (K, B) rows
                 losses = self.loss(batch)
                 loss = sum(v for key, v in losses.items() if key.startswith("loss_"))
                 self.optimizer.zero_grad(set_to_none=True)
@@ -263,11 +291,11 @@ class DynamicsTrainer:
                     torch.nn.utils.clip_grad_norm_(model.parameters(), self.grad_clip)
                 self.optimizer.step()
                 self.total_steps += 1
-                total += float(losses["loss_dynamics"].detach())
+                total += losses["loss_dynamics"].detach()  # no host sync per step: read once per epoch
                 batches += 1
             result.epochs += 1
             self.total_epochs += 1
-            result.train_loss.append(total / batches)
+            result.train_loss.append(float(total) / batches)
             self._log("model/train_loss", result.train_loss[-1])
             if not math.isfinite(result.train_loss[-1]):
                 model.load_state_dict(last_good["model"])
