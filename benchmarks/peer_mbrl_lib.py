@@ -44,7 +44,7 @@ which runs ``python3 -m venv``, ``pip install torch==2.13.0``, ``pip install --n
 pins, hydra-core 1.0.3 and omegaconf 2.0, do not install on Python 3.11; the rest of its requirements,
 tensorboard, matplotlib, jupyter..., are not on the import chain of the planner). Then::
 
-    python benchmarks/peer_mbrl_lib.py                 # about 2 minutes on 2 CPU cores
+    python benchmarks/peer_mbrl_lib.py                 # about 5 minutes at 1 thread on a 2-core AVX2 CPU
     python benchmarks/peer_mbrl_lib.py --population 50 --particles 5 --horizon 5 --iterations 2 --repeats 2 --threads 1
 
 Not part of the test suite (pytest collects ``tests`` and ``torchrl_mbrl`` only).

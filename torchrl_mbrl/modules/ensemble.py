@@ -125,8 +125,8 @@ class EnsembleMLP(nn.Module):
         activation = self.act if torch.is_grad_enabled() else self.act_inplace
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
-            # EnsembleLinear's math inline: a module call per layer costs more than the layer's own matmul at
-            # the small batches of on-policy imagination (benchmarks/imagined_onpolicy.py)
+            # EnsembleLinear's math without the module call (so no hooks on the layers): the call costs more
+            # than the layer's own matmul at the small batches of on-policy imagination (imagined_onpolicy.py)
             x = EnsembleLinear.forward(layer, x, members)
             if i < last:
                 x = activation(x)
