@@ -3,7 +3,9 @@
 Both run the same math in the same process: N rollouts x H steps of a tanh-MLP Gaussian policy (sampled, with
 its log-probability), the action clipped to [-1, 1], one ensemble member drawn per step for the whole batch
 (ME-TRPO), the member's ReLU MLP on whitened inputs, the delta de-whitened and added, and the env's reward.
-The bare loop is hand-written matmuls with no modules and no TensorDicts; it records the same tensors.
+The bare loop is hand-written matmuls with no modules and no TensorDicts; it records the same tensors. A third
+row runs the collector with ``compile=True`` (each step one compiled graph); its noise is inductor's, so its
+steps are checked against the eager model and reward of their recorded actions instead.
 
     python benchmarks/imagined_onpolicy.py                               # ME-TRPO's Pendulum: 300 x 200, 5 x 4x1000
     python benchmarks/imagined_onpolicy.py --hidden 200 200              # the CPU setting of the recipe's test
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import time
 
 import torch
 
@@ -56,6 +59,18 @@ def bare_loop(actor, model, reward, starts, horizon, generator):
     return [torch.stack(x, 1) for x in zip(*record)]
 
 
+def check_transitions(batch, model, reward):
+    """Every recorded step of a batch is the eager model's and reward's transition of its recorded action."""
+    obs, action = batch["observation"], batch["action"]
+    clipped = action.clamp(-1, 1)
+    propagation, model.propagation = model.propagation, "fixed_model"  # the recorded members, as the collector ran
+    expected = model.predict(obs, clipped, members=batch["member_index"])
+    model.propagation = propagation
+    torch.testing.assert_close(batch["next", "observation"], expected, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(batch["next", "reward"], reward(obs, clipped, expected), rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(batch["observation"][:, 1:], batch["next", "observation"][:, :-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rollouts", type=int, default=300)
@@ -80,6 +95,9 @@ def main() -> None:
     env = imagined_env(model, ENV, termination_handling="ignore", device=device)
     source = ImaginedCollector(env, actor, num_rollouts=args.rollouts, horizon=args.horizon, seed=0,
                                start_sampler=InitialStateSampler(spec, seed=0), member_mode="shared_per_step")
+    compiled = ImaginedCollector(env, actor, num_rollouts=args.rollouts, horizon=args.horizon, seed=0,
+                                 start_sampler=InitialStateSampler(spec, seed=0), member_mode="shared_per_step",
+                                 compile=True)
     reward = RewardFunction(spec)
     starts = InitialStateSampler(spec, seed=1)(args.rollouts, device=device)
 
@@ -98,19 +116,28 @@ def main() -> None:
         names = ["observation", "action", "action_log_prob", "loc", "scale", ("next", "observation"), ("next", "reward")]
         for name, tensor in zip(names, bare):
             torch.testing.assert_close(ours[name], tensor.reshape(ours[name].shape), rtol=1e-4, atol=1e-4)
-        t_bare, t_ours = [], []
-        for _ in range(args.repeats):  # interleaved, so drifts in machine load hit both alike
+        # the compiled graph draws its own noise: check its steps against the eager model and reward instead
+        start = time.perf_counter()
+        batch = compiled.rollout(start_observations=starts)
+        compile_s = time.perf_counter() - start
+        check_transitions(batch, model, reward)
+        t_bare, t_ours, t_compiled = [], [], []
+        for _ in range(args.repeats):  # interleaved, so drifts in machine load hit all alike
             t_bare.append(median_seconds(
                 lambda: sync(bare_loop(actor, model, reward, starts, args.horizon, torch.Generator().manual_seed(0))), 1))
             t_ours.append(median_seconds(lambda: sync(source.rollout(start_observations=starts)), 1))
-        t_bare, t_ours = statistics.median(t_bare), statistics.median(t_ours)
+            t_compiled.append(median_seconds(lambda: sync(compiled.rollout(start_observations=starts)), 1))
+        t_bare, t_ours, t_compiled = (statistics.median(t) for t in (t_bare, t_ours, t_compiled))
     steps = args.rollouts * args.horizon
     print(f"{args.rollouts} rollouts x H={args.horizon}, {args.members} x {'x'.join(map(str, args.hidden))} ReLU members, "
           f"policy {'x'.join(map(str, args.policy_hidden))}, {device}, {torch.get_num_threads()} threads, median of {args.repeats}\n")
     print(markdown_table(["path", "s per batch", "imagined steps/s", "x bare"], [
         ["bare tensor loop", f"{t_bare:.3f}", f"{steps / t_bare:,.0f}", "1.00"],
         ["ImaginedCollector.rollout", f"{t_ours:.3f}", f"{steps / t_ours:,.0f}", f"{t_ours / t_bare:.2f}"],
+        ["ImaginedCollector.rollout, compile=True", f"{t_compiled:.3f}", f"{steps / t_compiled:,.0f}",
+         f"{t_compiled / t_bare:.2f}"],
     ]))
+    print(f"\n(compile=True: the first batch, compiling included, took {compile_s:.1f} s)")
 
 
 if __name__ == "__main__":

@@ -202,12 +202,11 @@ def train(cfg: GPSSettings) -> RunResults:
             X, U = episodes(batch, T, "observation"), episodes(batch, T, "action")
             first = progress["iteration"] == 0
 
-            start = time.perf_counter()
-            with run.timed("model_fit"):  # the local models: the cost's quadratisation, the linear-Gaussian dynamics
+            with run.timed("model_fit") as fit_time:  # the local models: the cost's quadratisation, the linear-Gaussian dynamics
                 cost, sample_costs = QuadraticCost.from_samples(reward, X, U)
                 dynamics_prior.update(X, U)
                 dynamics = dynamics_prior.fit(X, U)
-            timings["dynamics_fit_s"] = time.perf_counter() - start
+            timings["dynamics_fit_s"] = fit_time.seconds
             metrics = {}
             with run.timed("policy_update"):  # the C-step's local controllers and the S-step's network
                 start = time.perf_counter()

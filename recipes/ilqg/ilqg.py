@@ -17,7 +17,6 @@ its warm-started random sequences.
 from __future__ import annotations
 
 import logging
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -153,10 +152,9 @@ def train(cfg: ILQGSettings) -> RunResults:
                 if rejected:
                     log.warning("rejected %d transitions with non-finite values at env step %d", rejected, run.env_steps)
                 buffer.extend(transitions)
-                start = time.perf_counter()
-                with run.timed("model_fit"):  # planning, on the true or the learned model, is acting
+                with run.timed("model_fit") as fit_time:  # planning, on the true or the learned model, is acting
                     fit = trainer.fit(buffer)
-                metrics.update({"model/final_train_loss": fit.train_loss[-1], "time/model_fit_s": time.perf_counter() - start})
+                metrics.update({"model/final_train_loss": fit.train_loss[-1], "time/model_fit_s": fit_time.seconds})
             run.log(metrics)
             run.end_of_batch(state)
         return run.close(collector, state)

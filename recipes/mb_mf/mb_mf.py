@@ -210,20 +210,18 @@ def train(cfg: MBMFSettings) -> RunResults:
 
     def fit_model(transitions) -> dict[str, float]:
         """MBBL's RS refit: a third of the newest batch held out (logged only), the rest trains with the buffer."""
-        start = time.perf_counter()
-        with run.timed("model_fit"):
+        with run.timed("model_fit") as fit_time:
             fit = trainer.fit(buffer, newest=transitions)
             buffer.extend(transitions)
-        return {"model/final_train_loss": fit.train_loss[-1], "time/model_fit_s": time.perf_counter() - start}
+        return {"model/final_train_loss": fit.train_loss[-1], "time/model_fit_s": fit_time.seconds}
 
     def distill() -> dict[str, float]:
         """Clone the demonstrations into the policy's mean; play the clone deterministically on the eval env."""
-        start = time.perf_counter()
-        with run.timed("policy_update"):  # behaviour cloning is the policy's update in these phases
+        with run.timed("policy_update") as cloning_time:  # behaviour cloning is the policy's update in these phases
             fit = cloning.fit()
             collector.update_policy_weights_()
         metrics = {"distill/train_loss": fit.train_loss[-1], "distill/demonstrations": len(cloning),
-                   "time/distill_s": time.perf_counter() - start}
+                   "time/distill_s": cloning_time.seconds}
         if fit.val_loss is not None:
             metrics["distill/val_loss"] = fit.val_loss
         if eval_env is not None:
@@ -257,12 +255,11 @@ def train(cfg: MBMFSettings) -> RunResults:
                     metrics.update(distill())
                     hand_over_to("initial" if cfg.dagger_actor == "initial" else "actor")
             elif phase == "dagger":
-                start = time.perf_counter()
-                with run.timed("relabelling"):  # the MPC's actions at the visited states: planning, but not acting
+                with run.timed("relabelling") as relabel_time:  # the MPC's actions at the visited states: planning, but not acting
                     relabelled = batch.select("observation").reshape(-1)
                     relabelled.set("action", expert_actions(planner, relabelled.get("observation"),
                                                             chunk_size=cfg.relabel_chunk))
-                metrics["time/relabel_s"] = time.perf_counter() - start
+                metrics["time/relabel_s"] = relabel_time.seconds
                 cloning.add(relabelled)
                 if cfg.pretrain_whitening:
                     moments.update(relabelled.get("observation"))

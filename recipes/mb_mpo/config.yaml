@@ -50,6 +50,7 @@ cg_iters: 10
 max_backtracks: 15
 backtrack_ratio: 0.8
 kl_tolerance: 1.0
+compile_imagination: false   # true: each imagined step runs as one torch.compile'd graph (an option; not the original's)
 
 run_dir: runs/mb_mpo/${env}/seed${seed}
 logger: csv                  # csv | wandb | none

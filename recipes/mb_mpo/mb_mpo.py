@@ -124,6 +124,7 @@ def train(cfg: MBMPOSettings) -> RunResults:
         imagined, actor, num_rollouts=cfg.tasks * cfg.rollouts_per_task, horizon=horizon,
         start_sampler=InitialStateSampler(spec, seed=start_seed), clip_actions=False,
         observation_clip=cfg.observation_clip, seed=imagination_seed,
+        compile=cfg.compile_imagination,
     )
     task_of_row = torch.arange(cfg.tasks, device=device).repeat_interleave(cfg.rollouts_per_task)
     members = task_of_row // (cfg.tasks // cfg.num_members)  # tasks 0..t-1 on member 0, the next t on member 1, ...
@@ -173,10 +174,9 @@ def train(cfg: MBMPOSettings) -> RunResults:
             buffer.extend(transitions)
             metrics = {"data/rejected_transitions": rejected}
             if not run.done:  # no meta-training after the last real batch: nothing would use it
-                start = time.perf_counter()
-                with run.timed("model_fit"):
+                with run.timed("model_fit") as fit_time:
                     fit = trainer.fit(buffer)
-                metrics.update({"time/model_fit_s": time.perf_counter() - start, "model/epochs": fit.epochs,
+                metrics.update({"time/model_fit_s": fit_time.seconds, "model/epochs": fit.epochs,
                                 "model/final_train_loss": fit.train_loss[-1]})
                 with run.timed("policy_update"):  # imagined rollouts, adaptation and outer steps
                     metrics.update(meta_phase())

@@ -52,6 +52,7 @@ max_backtracks: 10
 kl_tolerance: null           # rllab's line search checks no KL (a number: accept KL <= it x max_kl) ...
 accept_ratio: 0.1            # ... and accepts a tenth of the predicted improvement
 baseline_reg: 1.0e-5         # rllab's LinearFeatureBaseline
+compile_imagination: false   # true: each imagined step runs as one torch.compile'd graph (an option; not the original's)
 
 run_dir: runs/me_trpo/${env}/seed${seed}
 logger: csv                  # csv | wandb | none

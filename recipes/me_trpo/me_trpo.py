@@ -128,6 +128,7 @@ def train(cfg: METRPOSettings) -> RunResults:
         imagined, actor, num_rollouts=imagined_rollouts(cfg.imagined_steps, cfg.parallel_rollouts, imagined_horizon),
         horizon=imagined_horizon, start_sampler=InitialStateSampler(spec, seed=start_seed), member_mode=cfg.member_mode,
         observation_clip=cfg.observation_clip, seed=imagination_seed,
+        compile=cfg.compile_imagination,
     )
 
     def policy_phase() -> dict[str, float]:
@@ -163,10 +164,9 @@ def train(cfg: METRPOSettings) -> RunResults:
             buffer.extend(transitions)
             metrics = {"data/rejected_transitions": rejected}
             if not run.done:  # no policy phase after the last real batch: nothing would use it
-                start = time.perf_counter()
-                with run.timed("model_fit"):
+                with run.timed("model_fit") as fit_time:
                     fit = trainer.fit(buffer)
-                metrics.update({"time/model_fit_s": time.perf_counter() - start, "model/epochs": fit.epochs,
+                metrics.update({"time/model_fit_s": fit_time.seconds, "model/epochs": fit.epochs,
                                 "model/final_train_loss": fit.train_loss[-1]})
                 if fit.val_mse:  # the last validation, mean over members
                     metrics["model/val_mse"] = sum(fit.val_mse[-1]) / len(fit.val_mse[-1])

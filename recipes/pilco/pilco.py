@@ -21,7 +21,6 @@ On the -ET envs an iteration is ``horizon`` env steps, which may hold several ep
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import hydra
@@ -120,17 +119,15 @@ def train(cfg: PILCOSettings) -> RunResults:
         for batch in run.collect(collector):  # one episode with the controller
             run.record(batch)
             buffer.extend(batch.reshape(-1).select("observation", "action", ("next", "observation")))
-            began = time.perf_counter()
             # the generator places the first fit's inducing inputs; seeded by the step, so a resumed run redraws the same
             generator = torch.Generator().manual_seed(model_seed + run.env_steps)
-            with run.timed("model_fit"):
+            with run.timed("model_fit") as fit_time:
                 bound = model.fit(buffer[:], iterations=cfg.model_iterations, generator=generator)
-            fitted = time.perf_counter()
-            with run.timed("policy_update"):  # the expected return by moment matching through the GP
+            with run.timed("policy_update") as search_time:  # the expected return by moment matching through the GP
                 expected_return, evaluations = search_policy(loss, start, cfg.policy_iterations)
             run.log({"pilco/expected_return": expected_return, "pilco/policy_evaluations": evaluations,
                      "pilco/noise": float(model.gp.noise.detach()), "pilco/model_objective": max(bound, default=float("nan")),
-                     "time/model_fit_s": fitted - began, "time/policy_search_s": time.perf_counter() - fitted})
+                     "time/model_fit_s": fit_time.seconds, "time/policy_search_s": search_time.seconds})
             run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)
 

@@ -14,6 +14,8 @@ action_repeat: 1            # dm_control tasks (env=dmc/<domain>-<task>) only
 model: ground_truth
 num_particles: 1
 reward: analytic            # the suite's reward functions (the true simulator has no reward head)
+gt_protocol: per_transition  # MBBL's: each imagined transition from its observation | whole_sequence: the start state
+                            # rebuilt once, each candidate simulated through in one call (warm start carried)
 
 # planner: random shooting, U(-1, 1) candidate sequences
 optimizer: random_shooting  # cem | random_shooting

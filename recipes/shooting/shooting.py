@@ -17,7 +17,6 @@ checkpoints every ``checkpoint_every`` steps (``resume=true`` continues).
 from __future__ import annotations
 
 import logging
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,7 +29,8 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase, InitTracker, TransformedEnv
 
 from torchrl_mbrl.envs import (
-    GRACE_RULES, REWARD_OBSERVATIONS, TERMINATION_HANDLING, ImaginedEnv, RewardFunction, TerminationFunction, add_noise,
+    GRACE_RULES, GT_PROTOCOLS, REWARD_OBSERVATIONS, TERMINATION_HANDLING, ImaginedEnv, RewardFunction, TerminationFunction,
+    add_noise,
 )
 from torchrl_mbrl.envs.dm_control import dm_control_env
 from torchrl_mbrl.envs.mujoco_sim import MujocoSimulator
@@ -79,6 +79,7 @@ class ShootingSettings(RunSettings):
     sample_aleatoric: bool = setting(required=False)
     whiten_targets: bool = setting(required=False)
     reward: str = setting(choices=REWARDS)
+    gt_protocol: str = setting(choices=GT_PROTOCOLS, required=False)  # model=ground_truth: how imagine simulates
     num_particles: int = setting(ge=1)
     model_lr: float = setting(gt=0, required=False)
     model_batch_size: int = setting(ge=1, required=False)
@@ -177,7 +178,7 @@ def train(cfg: ShootingSettings) -> RunResults:
         )
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
     else:
-        model = ground_truth_dynamics(cfg.env)
+        model = ground_truth_dynamics(cfg.env, protocol=cfg.gt_protocol or "per_transition")
         if isinstance(model.simulator, MujocoSimulator) and device.type != "cpu":
             raise ValueError("the MuJoCo ground-truth model runs on the CPU: use device=cpu")
 
@@ -216,8 +217,7 @@ def train(cfg: ShootingSettings) -> RunResults:
                 if rejected:
                     log.warning("rejected %d transitions with non-finite values at env step %d", rejected, run.env_steps)
                 metrics["data/rejected_transitions"] = rejected
-                start = time.perf_counter()
-                with run.timed("model_fit"):  # planning is acting: the collector's time
+                with run.timed("model_fit") as fit_time:  # planning is acting: the collector's time
                     if cfg.holdout_from == "newest":  # MBBL's RS: hold out from the new batch, then store it
                         fit = trainer.fit(buffer, newest=transitions)
                         buffer.extend(transitions)
@@ -225,7 +225,7 @@ def train(cfg: ShootingSettings) -> RunResults:
                         buffer.extend(transitions)  # store
                         fit = trainer.fit(buffer)  # refit the model on every transition so far
                 metrics.update({"model/final_train_loss": fit.train_loss[-1],
-                                "time/model_fit_s": time.perf_counter() - start})
+                                "time/model_fit_s": fit_time.seconds})
             run.log(metrics)
             run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)

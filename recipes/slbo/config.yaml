@@ -50,6 +50,7 @@ damping: 0.1
 cg_iters: 10
 max_backtracks: 10
 kl_tolerance: 1.5            # SLBO's line search rejects a step whose KL exceeds 1.5 x max_kl (null: no KL check)
+compile_imagination: false   # true: each imagined step runs as one torch.compile'd graph (an option; not the original's)
 entropy_coeff: 0.005
 
 # the metric: the stochastic policy (no OU noise) on the real env after each stage, eval_steps steps

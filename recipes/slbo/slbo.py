@@ -124,6 +124,7 @@ def train(cfg: SLBOSettings) -> RunResults:
     source = ImaginedCollector(
         imagined, actor, num_rollouts=max(1, cfg.imagined_steps // horizon), horizon=horizon,
         start_sampler=InitialStateSampler(spec, seed=start_seed), member_mode="model", seed=imagination_seed,
+        compile=cfg.compile_imagination,
     )
 
     def fit_value(batch) -> torch.Tensor:
@@ -144,11 +145,10 @@ def train(cfg: SLBOSettings) -> RunResults:
         timing = {"time/model_fit_s": 0.0, "time/imagination_s": 0.0, "time/policy_update_s": 0.0}
         kls, returns, model_loss, value_loss = [], [], float("nan"), float("nan")
         for _ in range(cfg.inner_rounds):
-            start = time.perf_counter()
             if cfg.model_steps:
-                with run.timed("model_fit"):
+                with run.timed("model_fit") as fit_time:
                     model_loss = trainer.fit(buffer, steps=cfg.model_steps).train_loss[-1]
-            timing["time/model_fit_s"] += time.perf_counter() - start
+                timing["time/model_fit_s"] += fit_time.seconds
             for _ in range(cfg.trpo_updates):
                 with run.timed("policy_update"):  # the imagined batch included
                     start = time.perf_counter()

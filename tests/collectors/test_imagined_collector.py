@@ -194,3 +194,76 @@ def test_bad_arguments_are_refused():
         ImaginedCollector(env, actor, num_rollouts=0, horizon=2, start_sampler=sampler)
     with pytest.raises(ValueError, match="start observations of shape"):
         ImaginedCollector(env, actor, num_rollouts=2, horizon=2, start_sampler=sampler).rollout(start_observations=torch.zeros(3, 3))
+
+
+def _eager_transitions_hold(batch, model, source):
+    """Every recorded step is the eager model's, reward's and policy's transition of its recorded action."""
+    obs, clipped = batch["observation"], batch["action"].clamp(-1, 1)
+    propagation, model.propagation = model.propagation, "fixed_model"  # the recorded members
+    try:
+        expected = model.predict(obs, clipped, members=batch["member_index"])
+    finally:
+        model.propagation = propagation
+    torch.testing.assert_close(batch["next", "observation"], expected, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(batch["next", "reward"], source.env.reward_fn(obs, clipped, None), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(batch["observation"][:, 1:], batch["next", "observation"][:, :-1])
+    with torch.no_grad():
+        again = source.policy.get_dist(TensorDict(observation=obs, batch_size=batch.shape))
+    torch.testing.assert_close(batch["loc"], again.mean, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(batch["action_log_prob"], again.log_prob(batch["action"]), rtol=1e-5, atol=1e-5)
+
+
+def test_a_compiled_step_makes_the_eager_transitions_and_repeats_under_a_seed():
+    model = _ensemble()
+    source = _source(model, n=32, horizon=6, member_mode="shared_per_step", compile=True)
+    starts = InitialStateSampler(env_spec("Pendulum"), seed=3)(32)
+    torch.manual_seed(5)
+    first = source.rollout(start_observations=starts)
+    assert source.compile and source._compiled_transition is not None  # it did compile, no fallback
+    _eager_transitions_hold(first, model, source)
+    z = (first["action"] - first["loc"]) / first["scale"]
+    assert abs(float(z.mean())) < 0.2 and abs(float(z.std()) - 1) < 0.2  # still a Gaussian sample
+    source.generator.manual_seed(0)
+    torch.manual_seed(5)
+    assert (source.rollout(start_observations=starts) == first).all()  # the same seeds, the same batch
+    # a member per row (MB-MPO's tasks) through the same compiled step
+    _eager_transitions_hold(source.rollout(start_observations=starts, members=torch.arange(32) // 8), model, source)
+    # a parameter swap (MB-MPO's adapted policies) runs eagerly, with the swapped weights
+    params = TensorDict.from_module(source.policy).detach().clone().apply(torch.zeros_like)
+    swapped = source.rollout(start_observations=starts, params=params)
+    assert torch.equal(swapped["loc"], torch.zeros_like(swapped["loc"]))
+
+
+def test_a_failed_compile_warns_and_imagines_eagerly():
+    import torch._dynamo
+    import torch._inductor.config as inductor
+
+    compiled = _source(n=8, horizon=4, compile=True)
+    eager = _source(n=8, horizon=4)
+    starts = InitialStateSampler(env_spec("Pendulum"), seed=3)(8)
+    torch._dynamo.reset()
+    # no C++ compiler, and nothing compiled earlier may be reused
+    with inductor.patch({"cpp.cxx": ("/nonexistent/c++",), "fx_graph_cache": False}):
+        with pytest.warns(UserWarning, match="compiling failed.*InvalidCxxCompiler.*imagining eagerly"):
+            torch.manual_seed(2)
+            batch = compiled.rollout(start_observations=starts)
+    torch._dynamo.reset()
+    assert not compiled.compile
+    torch.manual_seed(2)
+    assert (batch == eager.rollout(start_observations=starts)).all()
+
+
+def test_a_compiled_step_with_eager_random_draws_equals_the_eager_batch(monkeypatch):
+    import torch._inductor.config as inductor
+
+    monkeypatch.setattr(inductor, "fallback_random", True)  # the docstring's way to the eager draws
+    starts = InitialStateSampler(env_spec("Pendulum"), seed=3)(16)
+    batches = []
+    for compile in (False, True):
+        source = _source(_ensemble(), n=16, horizon=5, compile=compile)
+        torch.manual_seed(4)
+        batches.append(source.rollout(start_observations=starts))
+    eager, compiled = batches
+    assert source.compile
+    for key in eager.keys(True, True):
+        torch.testing.assert_close(compiled[key], eager[key], rtol=1e-5, atol=1e-5)

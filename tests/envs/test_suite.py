@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 
 import gymnasium
+import mujoco
 import numpy as np
 import pytest
 import torch
@@ -279,6 +280,59 @@ def test_ground_truth_reproduces_real_transitions(name):
     # rebuilt from float32 observations: agreement to float32 precision; Humanoid's PGS contact forces
     # (cfrc_ext) depend on the solver warm start, which MBBL did not restore either
     torch.testing.assert_close(predicted, real, atol=5e-3 if name == "Humanoid-ET" else 2e-5, rtol=1e-5)
+
+
+def _live_replay(simulator, observation, actions):
+    """One live episode of ``simulator`` from the state rebuilt from ``observation`` (warm start zero, as at a
+    reset), stepped through ``actions``: its observations."""
+    qpos, qvel = simulator.observation.state_from_obs(observation.double().numpy()[None])
+    mujoco.mj_resetData(simulator.model, simulator.data)
+    simulator.data.qpos[:], simulator.data.qvel[:] = qpos[0], qvel[0]
+    mujoco.mj_forward(simulator.model, simulator.data)
+    simulator._observe_live(None)
+    return torch.as_tensor(np.stack([simulator.step(a) for a in actions.double().numpy()]), dtype=torch.float32)
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_whole_sequences_step_as_the_live_episode(name):
+    """protocol="whole_sequence": the state rebuilt from the first observation, then simulated through the
+    actions as a live episode steps them (its warm start carried, so Humanoid's contact forces agree too)."""
+    td = random_rollout(make_env(name, seed=7), 30)  # (an -ET episode may end early)
+    model = suite.ground_truth_dynamics(name, num_threads=2, protocol="whole_sequence")
+    assert model.simulates_sequences
+    predicted = model.predict_sequence(td["observation"][:1], td["action"][None])[0]
+    if name in CLASSIC:  # the state is the observation: the real transitions, step by step
+        torch.testing.assert_close(predicted, td["next", "observation"], atol=2e-5, rtol=1e-5)
+    else:
+        live = _live_replay(model.simulator, td["observation"][0], td["action"])
+        torch.testing.assert_close(predicted, live, atol=1e-6, rtol=1e-6)
+        # and the real episode, until the rounding of the start observation grows in the contact dynamics
+        torch.testing.assert_close(predicted[:10], td["next", "observation"][:10], atol=1e-4, rtol=1e-4)
+    # a batch of sequences is each sequence on its own
+    steps = len(td) // 4
+    starts, actions = td["observation"][: 4 * steps : steps], td["action"][: 4 * steps].reshape(4, steps, -1)
+    batch = model.predict_sequence(starts, actions)
+    for row in range(4):
+        alone = model.predict_sequence(starts[row : row + 1], actions[row : row + 1])
+        torch.testing.assert_close(batch[row], alone[0], atol=0, rtol=0)
+
+
+def test_whole_sequence_imagination_scores_the_simulated_steps():
+    env = make_env("HalfCheetah", seed=3)
+    real = env.rollout(25)
+    model = suite.ground_truth_dynamics("HalfCheetah", protocol="whole_sequence")
+    imagined = suite.imagined_env(model, "HalfCheetah")
+    returns, traj = imagined.imagine(real[0]["observation"], real["action"], return_trajectory=True)
+    expected = model.predict_sequence(real[0]["observation"], real["action"])
+    torch.testing.assert_close(traj["next", "observation"], expected, atol=0, rtol=0)
+    start = torch.cat([real[0]["observation"][None], expected[:-1]])
+    reward = RewardFunction(env_spec("HalfCheetah"))(start, real["action"])
+    torch.testing.assert_close(traj["next", "reward"], reward)
+    torch.testing.assert_close(returns, reward.sum())
+    with pytest.raises(ValueError, match="protocol.*valid: per_transition, whole_sequence"):
+        suite.ground_truth_dynamics("HalfCheetah", protocol="sequence")
+    with pytest.raises(ValueError, match="expected actions of shape"):
+        suite.ground_truth_dynamics("HalfCheetah").predict_sequence(torch.zeros(2, 17), torch.zeros(3, 4, 6))
 
 
 def test_ground_truth_model_layout_and_batching():

@@ -56,6 +56,15 @@ def test_me_trpo_runs_the_originals_loop(run_recipe, monkeypatch):
     assert calls == [("fit", 200), *per_phase, ("fit", 400), *per_phase, ("fit", 600), *per_phase]
 
 
+def test_compile_imagination_runs_the_imagined_steps_compiled(run_recipe, monkeypatch):
+    compiled = []
+    build = ImaginedCollector._compiled
+    monkeypatch.setattr(ImaginedCollector, "_compiled", lambda self: compiled.append(self) or build(self))
+    result = run_recipe("me_trpo", "env=Pendulum", "logger=none", *TINY["me_trpo"], "compile_imagination=true")
+    assert result.status == "finished" and len(compiled) == 4  # every batch (2 phases x 2 TRPO steps) ...
+    assert compiled[0].compile  # ... and no fallback to eager
+
+
 @pytest.mark.parametrize("algo", sorted(TINY))
 def test_resume_continues_exactly(run_recipe, tmp_path, monkeypatch, die_after, one_thread, algo):
     total, dies = RESUME[algo]

@@ -95,6 +95,8 @@ def test_pets_cem_solves_cartpole_within_two_iterations(run_recipe):
     "env,steps,threshold,extra",
     [
         ("InvertedPendulum", 200, -1.0, ["population=100", "num_elites=10", "cem_iterations=3", "horizon=15"]),  # paper -0.2
+        ("InvertedPendulum", 200, -1.0, ["population=100", "num_elites=10", "cem_iterations=3", "horizon=15",
+                                         "gt_protocol=whole_sequence"]),
         ("Pendulum", 600, 150.0, ["population=200", "num_elites=20"]),  # paper 170.5 +- 35.2
     ],
 )

@@ -14,6 +14,7 @@ so TorchRL's value estimators (``GAE``) and :class:`~torchrl_mbrl.objectives.TRP
 from __future__ import annotations
 
 import contextlib
+import warnings
 from collections.abc import Callable, Iterator
 from typing import Literal, get_args
 
@@ -22,6 +23,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential
 from tensordict.utils import NestedKey
+from torch._dynamo.exc import BackendCompilerFailed
 from torch.func import functional_call, vmap
 from torchrl.data import Bounded, ReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -108,6 +110,13 @@ class ImaginedCollector:
         clip_actions: the model and the reward see the action clipped to the action spec's bounds (the
             originals'); the recorded ``action`` and its log-probability are the unclipped sample's.
         observation_clip: predicted observations are clipped to ``[-c, c]`` (ME-TRPO: 1e5); None: no clip.
+        compile: run each step (the policy's draw, the model, the reward) as one ``torch.compile``d graph, built
+            on the first batch (seconds) and reused. It pays where per-op overhead dominates, the small batches
+            of on-policy imagination (``benchmarks/imagined_onpolicy.py``). The compiled graph draws the
+            action noise from inductor's generator: seeded runs repeat, but do not equal the eager path's
+            draws (``torch._inductor.config.fallback_random = True`` makes them equal, checked to 1e-5). Batches
+            with ``params`` or ``task_params``, and a policy that is not tensor-level, run eagerly. Where
+            compiling fails (no C++ compiler, an unsupported backend) it warns once and runs eagerly.
         total_batches: batches :meth:`__iter__` yields (-1: forever).
         seed: the collector's generator (start draws from a buffer, member draws).
         observation_key / action_key / member_key: the entries written.
@@ -134,6 +143,7 @@ class ImaginedCollector:
         member_mode: MemberMode = "shared_per_step",
         clip_actions: bool = True,
         observation_clip: float | None = None,
+        compile: bool = False,
         total_batches: int = -1,
         seed: int | None = None,
         observation_key: NestedKey = "observation",
@@ -158,6 +168,8 @@ class ImaginedCollector:
         self.generator = torch.Generator()
         self.generator.manual_seed(seed if seed is not None else int(torch.randint(2**62, ())))
         self._act = self._tensor_policy(policy)
+        self.compile = compile
+        self._compiled_transition = None  # built on the first compiled batch
 
     @property
     def frames_per_batch(self) -> int:
@@ -292,6 +304,9 @@ class ImaginedCollector:
         act = self._act or self._td_policy
         if task_params is not None:
             act = self._task_policy(task_params)
+        transition = self._transition
+        if self.compile and act is self._act and params is None:
+            transition = self._compiled()
         steps = []
         terminated = None
         with swap, self._members_honoured(), set_exploration_type(ExplorationType.RANDOM), env._autocast(obs.device):
@@ -304,14 +319,36 @@ class ImaginedCollector:
                     step_members = shared[t].expand(n)
                 else:  # per_step
                     step_members = self._draw_members((n,), device)
-                action, log_prob, dist_params = act(obs)
-                model_action = action if self._bounds is None else action.clamp(*self._bounds)
-                next_obs, reward, terminated = env.step_tensors(obs, model_action, step_members, terminated, env._generator)
-                if self.observation_clip is not None:
-                    next_obs = next_obs.clamp(-self.observation_clip, self.observation_clip)
+                try:
+                    step = transition(act, obs, step_members, terminated)
+                except BackendCompilerFailed as error:  # e.g. no C++ compiler on this host
+                    lines = [line for line in str(error).splitlines() if line.strip()]
+                    reason = lines[1] if len(lines) > 1 and lines[0].endswith("raised:") else lines[0] if lines else ""
+                    warnings.warn(f"ImaginedCollector(compile=True): compiling failed ({reason}); imagining eagerly",
+                                  stacklevel=2)
+                    self.compile, transition = False, self._transition
+                    step = transition(act, obs, step_members, terminated)
+                action, log_prob, dist_params, next_obs, reward, terminated = step
                 steps.append((obs, action, log_prob, dist_params, step_members, next_obs, reward, terminated))
                 obs = next_obs.to(obs.dtype)
         return self._stack(steps)
+
+    def _transition(self, act, obs, step_members, terminated):
+        """One imagined step: the policy's draw, the model's next observation for the (clipped) action, the
+        reward and termination."""
+        action, log_prob, dist_params = act(obs)
+        model_action = action if self._bounds is None else action.clamp(*self._bounds)
+        next_obs, reward, terminated = self.env.step_tensors(obs, model_action, step_members, terminated, self.env._generator)
+        if self.observation_clip is not None:
+            next_obs = next_obs.clamp(-self.observation_clip, self.observation_clip)
+        return action, log_prob, dist_params, next_obs, reward, terminated
+
+    def _compiled(self):
+        if self._compiled_transition is None:
+            # static shapes: a batch's shapes never change within a run; the first step (no termination yet)
+            # and the later ones are two graphs
+            self._compiled_transition = torch.compile(self._transition, dynamic=False)
+        return self._compiled_transition
 
     def _stack(self, steps) -> TensorDict:
         obs_key, act_key, member_key = self.keys

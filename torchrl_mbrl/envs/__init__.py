@@ -10,7 +10,7 @@ from torchrl_mbrl.envs.definition_env import DefinitionEnv
 from torchrl_mbrl.envs.derivatives import LINEARIZATIONS, Linearization, RewardExpansion, linearize, quadratize_reward
 from torchrl_mbrl.envs.episode import GRACE_RULES, Episode
 from torchrl_mbrl.envs.functional import RewardFunction, TerminationFunction
-from torchrl_mbrl.envs.ground_truth import GroundTruthDynamics
+from torchrl_mbrl.envs.ground_truth import GT_PROTOCOLS, GroundTruthDynamics, GroundTruthProtocol
 from torchrl_mbrl.envs.gymnasium_env import DefinitionGymnasiumEnv
 from torchrl_mbrl.envs.imagined import REWARD_OBSERVATIONS, TERMINATION_HANDLING, ImaginedEnv, TerminationHandling
 from torchrl_mbrl.envs.transforms import (
@@ -23,6 +23,7 @@ from torchrl_mbrl.envs.transforms import (
 )
 
 __all__ = [
+    "GT_PROTOCOLS",
     "GRACE_RULES",
     "LINEARIZATIONS",
     "NOISE_DISTRIBUTIONS",
@@ -34,6 +35,7 @@ __all__ = [
     "EnvDefinition",
     "Episode",
     "GroundTruthDynamics",
+    "GroundTruthProtocol",
     "ImaginedEnv",
     "Linearization",
     "ObservationNoise",

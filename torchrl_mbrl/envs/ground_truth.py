@@ -1,6 +1,8 @@
 """The true simulator of an environment definition as a batched world model (for GT-RS, GT-CEM and iLQG)."""
 from __future__ import annotations
 
+from typing import Literal, get_args
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -9,7 +11,10 @@ from tensordict.utils import NestedKey
 from torchrl_mbrl.envs.definition import EnvDefinition, require_definition
 from torchrl_mbrl.envs.functional import check_last_dim
 
-__all__ = ["GroundTruthDynamics"]
+__all__ = ["GT_PROTOCOLS", "GroundTruthDynamics", "GroundTruthProtocol"]
+
+GroundTruthProtocol = Literal["per_transition", "whole_sequence"]
+GT_PROTOCOLS: tuple[str, ...] = get_args(GroundTruthProtocol)
 
 
 class GroundTruthDynamics(TensorDictModuleBase):
@@ -24,6 +29,13 @@ class GroundTruthDynamics(TensorDictModuleBase):
     Args:
         definition: the environment (the suite's: ``torchrl_mbrl.suite.env_spec(name)``).
         num_threads: MuJoCo rollout threads (default: all cores).
+        protocol: how :meth:`~torchrl_mbrl.envs.ImaginedEnv.imagine` (the planners' path) simulates an
+            open-loop action sequence. ``"per_transition"`` (MBBL's): every transition from the observation
+            before it, one simulator call per step. ``"whole_sequence"``: the state rebuilt from the start
+            observation once, then the whole sequence simulated as one live episode would step it, warm start
+            carried (:meth:`predict_sequence`; one ``mujoco.rollout`` call of H x frame_skip physics steps for
+            plain qpos/qvel observations). The two differ where the solver's warm start changes contact
+            forces. :meth:`predict` is per transition either way.
         observation_key / action_key: the entries read.
         next_observation_key: the entry written, ``("next", "observation")`` by default.
 
@@ -42,12 +54,16 @@ class GroundTruthDynamics(TensorDictModuleBase):
         definition: EnvDefinition,
         *,
         num_threads: int | None = None,
+        protocol: GroundTruthProtocol = "per_transition",
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         next_observation_key: NestedKey = ("next", "observation"),
     ):
         super().__init__()
+        if protocol not in GT_PROTOCOLS:
+            raise ValueError(f"unknown protocol {protocol!r}; valid: {', '.join(GT_PROTOCOLS)}")
         self.definition = require_definition(definition, "GroundTruthDynamics")
+        self.protocol = protocol
         self.simulator = self.definition.make_simulator(num_threads=num_threads)
         self.in_keys = [observation_key, action_key]
         self.out_keys = [next_observation_key]
@@ -71,6 +87,35 @@ class GroundTruthDynamics(TensorDictModuleBase):
         else:
             nxt = self.simulator.predict(obs, act)
         return nxt.reshape(*lead, d.observation_dim)
+
+    def predict_sequence(self, observation: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``(..., obs_dim), (..., H, action_dim) -> (..., H, obs_dim)``: the observation after each transition
+        of an open-loop sequence, the state rebuilt from the start observation only (see ``protocol``).
+        Classic-control states are their observations, so there it is :meth:`predict` step by step."""
+        d = self.definition
+        check_last_dim(observation, d.observation_dim, "observation", d.name)
+        check_last_dim(actions, d.action_dim, "action", d.name)
+        if actions.dim() < 2 or observation.shape[:-1] != actions.shape[:-2]:
+            raise ValueError(
+                f"{d.name}: expected actions of shape {(*observation.shape[:-1], 'H', d.action_dim)} for "
+                f"observations {tuple(observation.shape)}, got {tuple(actions.shape)}"
+            )
+        lead, horizon = observation.shape[:-1], actions.shape[-2]
+        obs = observation.reshape(-1, d.observation_dim)
+        act = actions.reshape(-1, horizon, d.action_dim)
+        if not hasattr(self.simulator, "predict_sequence"):
+            steps = []
+            for t in range(horizon):
+                obs = self.predict(obs, act[:, t])
+                steps.append(obs)
+            return torch.stack(steps, 1).reshape(*lead, horizon, d.observation_dim)
+        nxt = self.simulator.predict_sequence(obs, act).to(observation.dtype)
+        return nxt.reshape(*lead, horizon, d.observation_dim)
+
+    @property
+    def simulates_sequences(self) -> bool:
+        """Whether ``imagine`` should call :meth:`predict_sequence` once instead of :meth:`predict` per step."""
+        return self.protocol == "whole_sequence"
 
     @property
     def differentiable(self) -> bool:

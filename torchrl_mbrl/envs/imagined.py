@@ -8,6 +8,9 @@ The dynamics-model contract (learned ensembles, the true simulator, or any modul
   ``learns_reward = True`` must accept it);
 * optionally ``assign_members(batch_shape, device=...)``: a member per row, drawn at reset and kept for the
   whole rollout (TS-inf);
+* optionally ``predict_sequence(observation, actions) -> next_observations`` (``(..., H, obs_dim)`` for actions
+  ``(..., H, action_dim)``) with ``simulates_sequences`` true: :meth:`ImaginedEnv.imagine` then predicts a
+  whole open-loop sequence in one call (the true simulator's ``protocol="whole_sequence"``);
 * optionally ``distinct_particles(num_particles)``: the weights of the particles that differ when
   particles repeat each other (see :meth:`~torchrl_mbrl.modules.EnsembleWorldModel.distinct_particles`),
   or ``None``; planners use it to evaluate each distinct particle once.
@@ -365,11 +368,16 @@ class ImaginedEnv(ModelBasedEnvBase):
         returns = observation.new_zeros(batch)
         record = [] if return_trajectory else None
         discount = 1.0
+        # a model that simulates whole sequences predicts every step in one call; rewards stay per step
+        predicted = self.world_model.predict_sequence(observation, actions) if getattr(
+            self.world_model, "simulates_sequences", False) else None
         # one autocast region for the whole horizon, so the weights are cast to bfloat16 once, not per step
         with self._autocast(observation.device):
             for t in range(horizon):
                 action = actions[..., t, :]
-                next_obs, reward, terminated = self.step_tensors(obs, action, members, terminated, generator)
+                next_obs, reward, terminated = self.step_tensors(
+                    obs, action, members, terminated, generator,
+                    next_observation=None if predicted is None else predicted[..., t, :])
                 returns = returns + discount * reward.squeeze(-1)
                 discount *= gamma
                 if record is not None:
@@ -405,13 +413,20 @@ class ImaginedEnv(ModelBasedEnvBase):
         members: torch.Tensor | None = None,
         prev_terminated: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
+        next_observation: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One imagined transition at tensor level, the step of :meth:`_step` and :meth:`imagine` without
         any TensorDict: ``(next_observation, reward (..., 1), terminated (..., 1))`` under the termination
         handling (``prev_terminated``: the rows already terminated, for ``"mask"``). ``members`` and
-        ``generator`` go to the model's ``predict`` where it takes them. Rollout sources that run their own
-        loop (:class:`~torchrl_mbrl.collectors.ImaginedCollector`) call it directly."""
-        next_obs, reward = self._predict(obs, action, members, generator)
+        ``generator`` go to the model's ``predict`` where it takes them; a ``next_observation`` already
+        predicted (a whole sequence's step) replaces the call. Rollout sources that run their own loop
+        (:class:`~torchrl_mbrl.collectors.ImaginedCollector`) call it directly."""
+        if next_observation is None:
+            next_obs, reward = self._predict(obs, action, members, generator)
+        elif self.reward_fn is None:
+            raise ValueError("a next_observation given to step_tensors needs a reward function: this env reads the model's reward")
+        else:
+            next_obs, reward = next_observation, None
         if reward is None:
             scored = next_obs if self.reward_observation == "next" else obs
             reward = self.reward_fn(scored, action, next_obs)

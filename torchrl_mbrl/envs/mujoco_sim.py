@@ -6,7 +6,9 @@ restored), then rolls all of them forward at once on a thread pool with ``mujoco
 held for ``frame_skip`` physics steps. Observation terms that are not plain ``qpos``/``qvel`` (Reacher's
 fingertip offset, the fixed Swimmer's tip velocity, Humanoid's inertias and forces) are read from MuJoCo at
 the new state: those environments step on one ``mujoco.batch.Batch`` instead, which computes the fields in
-the same threaded call.
+the same threaded call. Whole open-loop sequences (``predict_sequence``) rebuild the state from the first
+observation only and carry it, warm start included, through every step: one ``mujoco.rollout`` call of
+H x frame_skip physics steps, or H batch steps where fields are read.
 """
 from __future__ import annotations
 
@@ -200,6 +202,7 @@ class MujocoSimulator:
         self._thread_data = None
         self._batch = None
         self._buffers = None
+        self._sequence_buffers = None
         self._nstate = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_FULLPHYSICS.value)
 
     # ---- live episode ----------------------------------------------------------------------------
@@ -239,11 +242,26 @@ class MujocoSimulator:
             return self._predict_on_batch(qpos, qvel, action)
         return self._predict_by_rollout(qpos, qvel, action)
 
-    def _predict_by_rollout(self, qpos: np.ndarray, qvel: np.ndarray, action: np.ndarray) -> np.ndarray:
-        """Plain qpos/qvel observations: one ``mujoco.rollout`` call over the batch."""
+    def predict_sequence_numpy(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Observations ``(B, H, obs_dim)`` after each of H transitions: the state rebuilt from the start
+        observations ``(B, obs_dim)`` once, then simulated through the actions ``(B, H, action_dim)`` with MuJoCo's
+        warm start carried along, as one live episode would step (one ``mujoco.rollout`` call of H x frame_skip
+        physics steps for plain qpos/qvel observations)."""
+        qpos, qvel = self.observation.state_from_obs(obs.astype(np.float64, copy=False))
+        actions = np.asarray(actions, dtype=np.float64)
+        if self.observation.fields:
+            return self._sequence_on_batch(qpos, qvel, actions)
+        return self._sequence_by_rollout(qpos, qvel, actions)
+
+    def _pool(self) -> mj_rollout.Rollout:
         if self._rollout is None:
             self._rollout = mj_rollout.Rollout(nthread=self.num_threads)
             self._thread_data = [mujoco.MjData(self.model) for _ in range(self.num_threads)]
+        return self._rollout
+
+    def _predict_by_rollout(self, qpos: np.ndarray, qvel: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """Plain qpos/qvel observations: one ``mujoco.rollout`` call over the batch."""
+        self._pool()
         nq, nv, n = self.model.nq, self.model.nv, len(qpos)
         if self._buffers is None or len(self._buffers[1]) != n:
             # preallocated, so that the rollout call can skip its argument checks and allocations
@@ -265,15 +283,53 @@ class MujocoSimulator:
         final = states[:, -1]
         return self.observation.observe(final[:, 1 : 1 + nq].copy(), final[:, 1 + nq : 1 + nq + nv].copy(), None, None)
 
+    def _sequence_by_rollout(self, qpos: np.ndarray, qvel: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        self._pool()
+        (n, horizon, nu), skip = actions.shape, self.frame_skip
+        nq, nv, steps = self.model.nq, self.model.nv, horizon * skip
+        if self._sequence_buffers is None or self._sequence_buffers[2].shape[:2] != (n, steps):
+            self._sequence_buffers = (
+                [self.model] * n,
+                np.zeros((n, self._nstate)),
+                np.zeros((n, steps, nu)),
+                np.zeros((n, steps, self._nstate)),
+                np.zeros((n, steps, self.model.nsensordata)),
+            )
+        models, start, control, states, sensordata = self._sequence_buffers
+        start[:, 1 : 1 + nq] = qpos
+        start[:, 1 + nq : 1 + nq + nv] = qvel
+        control.reshape(n, horizon, skip, nu)[:] = actions[:, :, None, :]  # each action held for frame_skip steps
+        self._rollout.rollout(
+            models, self._thread_data, start, control, nstep=steps, state=states, sensordata=sensordata, skip_checks=True,
+        )
+        after = states[:, skip - 1 :: skip].reshape(n * horizon, -1)  # the state after each transition
+        obs = self.observation.observe(after[:, 1 : 1 + nq], after[:, 1 + nq : 1 + nq + nv], None, None)
+        return obs.reshape(n, horizon, -1)
+
+    def _sequence_on_batch(self, qpos: np.ndarray, qvel: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        n, horizon = actions.shape[:2]
+        b, bound = self._batch_of(n)
+        ids = None if n == b.nsim else np.arange(n)
+        stage, fields = _STAGES[self.observation.stage], self.observation.fields
+        bound["qpos"][:n], bound["qvel"][:n] = qpos, qvel
+        bound["qacc_warmstart"][:n] = 0.0  # at the start only: from there on the batch carries it
+        before = None
+        if self.observation.needs_before:
+            b.forward(ids, stage=stage)
+            before = {f: bound[f][:n].copy() for f in fields}
+        observations = []
+        for t in range(horizon):
+            bound["ctrl"][:n] = actions[:, t]
+            b.step(ids, nstep=self.frame_skip, stage=stage)
+            now = {f: bound[f][:n].copy() for f in fields}
+            observations.append(self.observation.observe(bound["qpos"][:n], bound["qvel"][:n], now, before))
+            before = now if self.observation.needs_before else None
+        return np.stack(observations, axis=1)
+
     def _predict_on_batch(self, qpos: np.ndarray, qvel: np.ndarray, action: np.ndarray) -> np.ndarray:
         """Observations with derived MjData fields: step and compute them in one ``mujoco.batch`` call."""
         n = len(qpos)
-        if self._batch is None or self._batch.nsim < n:
-            self._batch = mj_batch.Batch(self.model, n, nthread=self.num_threads)
-            # fields must be bound before a call to be copied out by it
-            names = ("qpos", "qvel", "ctrl", "qacc_warmstart") + self.observation.fields
-            self._bound = {f: self._batch.bind(f) for f in names}
-        b, bound = self._batch, self._bound
+        b, bound = self._batch_of(n)
         ids = None if n == b.nsim else np.arange(n)
         stage = _STAGES[self.observation.stage]
         bound["qpos"][:n], bound["qvel"][:n], bound["ctrl"][:n] = qpos, qvel, action
@@ -286,6 +342,20 @@ class MujocoSimulator:
         b.step(ids, nstep=self.frame_skip, stage=stage)
         now = {f: bound[f][:n] for f in self.observation.fields}
         return self.observation.observe(bound["qpos"][:n], bound["qvel"][:n], now, before)
+
+    def _batch_of(self, n: int):
+        if self._batch is None or self._batch.nsim < n:
+            self._batch = mj_batch.Batch(self.model, n, nthread=self.num_threads)
+            # fields must be bound before a call to be copied out by it
+            names = ("qpos", "qvel", "ctrl", "qacc_warmstart") + self.observation.fields
+            self._bound = {f: self._batch.bind(f) for f in names}
+        return self._batch, self._bound
+
+    def predict_sequence(self, observation: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        obs = observation.detach().to("cpu", torch.float64).numpy()
+        act = actions.detach().to("cpu", torch.float64).numpy()
+        nxt = self.predict_sequence_numpy(obs, act)
+        return torch.as_tensor(nxt, dtype=observation.dtype).to(observation.device)
 
     def predict(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         obs = observation.detach().to("cpu", torch.float64).numpy()

@@ -354,10 +354,14 @@ class EnsembleWorldModel(TensorDictModuleBase):
         # one member expanded over the whole batch (ME-TRPO's draw per step): that member alone, on weight views;
         # no scan of the indices, so per-row assignments (the planners' hot path) pay nothing for it
         if n > 1 and members.stride(0) == 0:
-            member = int(members[0])
-            if member not in self.elites.tolist():
-                raise ValueError(f"member indices must be elites {self.elites.tolist()}, got {[member]}")
-            mean, logvar = self.net(x.unsqueeze(0), slice(member, member + 1), with_logvar=self._needs_logvar())
+            if torch.compiler.is_compiling():  # traced: gather the member's weights, no host read of its index (unchecked)
+                chosen = members[:1]
+            else:
+                member = int(members[0])
+                if member not in self.elites.tolist():
+                    raise ValueError(f"member indices must be elites {self.elites.tolist()}, got {[member]}")
+                chosen = slice(member, member + 1)
+            mean, logvar = self.net(x.unsqueeze(0), chosen, with_logvar=self._needs_logvar())
             return self._sample(mean.float(), None if logvar is None else logvar.float(), generator)[0]
         # assign_members's round-robin (the planners' layout: row r on elite r % E) is already member-major
         # under a transposed view: no sort, gather or scatter (about 6% of a PETS planning call)

@@ -26,7 +26,7 @@ from tqdm.auto import tqdm
 from torchrl_mbrl.envs.transforms import env_state_dict, load_env_state_dict
 
 from torchrl_mbrl.record.results import RunResults, library_versions
-from torchrl_mbrl.record.timing import ActionTimer, PhaseTimer
+from torchrl_mbrl.record.timing import ActionTimer, PhaseTimer, TimedBlock
 
 __all__ = ["LOGGERS", "METRIC_STREAMS", "Run"]
 
@@ -370,16 +370,18 @@ class Run:
         return returns
 
     @contextmanager
-    def timed(self, phase: str) -> Iterator[None]:
+    def timed(self, phase: str) -> Iterator[TimedBlock]:
         """Add the seconds spent inside the block to ``phase``'s total (the results' ``phase_seconds``, kept
         across resumes like the wall-clock time). The recipes use :data:`~torchrl_mbrl.record.timing.PHASES`:
         ``"acting"`` (:meth:`collect`'s own), ``"model_fit"``, ``"policy_update"`` and ``"evaluation"``
         (:meth:`evaluate`'s own), and may add names of their own.
 
         Blocks may nest; each second counts once, in the innermost block (an evaluation inside a timed
-        update is evaluation time, not update time), so the totals never exceed the wall-clock time."""
-        with self._phases.timed(phase):
-            yield
+        update is evaluation time, not update time), so the totals never exceed the wall-clock time. The block
+        yields a :class:`~torchrl_mbrl.record.timing.TimedBlock` whose ``seconds`` (the whole span, set on exit)
+        serve the per-batch ``time/*_s`` logs: ``with run.timed("model_fit") as fit_time: ...``."""
+        with self._phases.timed(phase) as block:
+            yield block
 
     @property
     def phase_seconds(self) -> dict[str, float]:

@@ -215,6 +215,7 @@ class DynaSettings(RunSettings):
     cg_iters: int = setting(ge=1)
     max_backtracks: int = setting(ge=1)
     kl_tolerance: float | None = setting(ge=1)
+    compile_imagination: bool = setting()  # ImaginedCollector(compile=True): each imagined step one compiled graph
 
     def trpo_options(self) -> dict[str, Any]:
         """These settings as :class:`~torchrl_mbrl.objectives.TRPOLoss` keywords."""

@@ -10,7 +10,7 @@ from typing import Iterator
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["ActionTimer", "PHASES", "PhaseTimer"]
+__all__ = ["ActionTimer", "PHASES", "PhaseTimer", "TimedBlock"]
 
 #: The phases every recipe's loop is split into (``Run.timed``): the collector's batches (env steps plus the policy
 #: or planner), dynamics / GP model fitting, policy, value or actor-critic optimisation (the imagined rollouts it
@@ -66,6 +66,13 @@ class ActionTimer(TensorDictModuleBase):
         return seconds / calls if calls else None
 
 
+class TimedBlock:
+    """What a ``with timer.timed(phase) as block:`` yields: ``block.seconds`` is the block's whole span (its
+    nested phases included), set when it closes, for the per-batch ``time/*_s`` logs."""
+
+    seconds: float = 0.0
+
+
 class PhaseTimer:
     """Seconds spent in each named phase, accumulated over ``with timer.timed(phase):`` blocks.
 
@@ -75,13 +82,15 @@ class PhaseTimer:
 
     Examples:
         >>> timer, start = PhaseTimer(), time.perf_counter()
-        >>> with timer.timed("policy_update"):
+        >>> with timer.timed("policy_update") as update:
         ...     time.sleep(0.03)
         ...     with timer.timed("evaluation"):
         ...         time.sleep(0.01)
         >>> span = time.perf_counter() - start
         >>> sorted(timer.seconds), timer.seconds["policy_update"] >= 0.03, sum(timer.seconds.values()) <= span
         (['evaluation', 'policy_update'], True, True)
+        >>> update.seconds >= 0.04  # the block's span, its evaluation included
+        True
         >>> with timer.timed("Model fit"):
         ...     pass
         Traceback (most recent call last):
@@ -94,16 +103,16 @@ class PhaseTimer:
         self._open: list[list] = []  # [phase, start, seconds of the phases nested in it]
 
     @contextmanager
-    def timed(self, phase: str) -> Iterator[None]:
+    def timed(self, phase: str) -> Iterator[TimedBlock]:
         if not isinstance(phase, str) or not _PHASE_NAME.fullmatch(phase):
             raise ValueError(f"phase names are lowercase words joined by '_' (e.g. model_fit), got {phase!r}")
-        entry = [phase, time.perf_counter(), 0.0]
+        entry, block = [phase, time.perf_counter(), 0.0], TimedBlock()
         self._open.append(entry)
         try:
-            yield
+            yield block
         finally:
             self._open.pop()
-            spent = time.perf_counter() - entry[1]
+            spent = block.seconds = time.perf_counter() - entry[1]
             self.seconds[phase] = self.seconds.get(phase, 0.0) + spent - entry[2]  # its own time, not its inner phases'
             if self._open:
                 self._open[-1][2] += spent
