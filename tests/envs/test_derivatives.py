@@ -41,6 +41,9 @@ def test_autograd_and_finite_differences_agree_on_the_classic_ground_truth(name)
 
 def test_finite_differences_and_mjd_agree_on_halfcheetah():
     model = ground_truth_dynamics("HalfCheetah", num_threads=1)
+    # the rollout's random actions come from the global RNG: pinned, so the states do not depend on the tests run
+    # before this one (at some states a contact switches within the finite-difference step, and the two disagree)
+    torch.manual_seed(0)
     obs = make_env("HalfCheetah", seed=0).rollout(12)["observation"].double()
     act = torch.rand(len(obs), 6, generator=torch.Generator().manual_seed(1), dtype=torch.float64) * 1.6 - 0.8
     assert linearization_method(model) == "fd"
