@@ -202,7 +202,6 @@ class MujocoSimulator:
         self._thread_data = None
         self._batch = None
         self._buffers = None
-        self._sequence_buffers = None
         self._nstate = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_FULLPHYSICS.value)
 
     # ---- live episode ----------------------------------------------------------------------------
@@ -235,12 +234,9 @@ class MujocoSimulator:
 
     # ---- batched ground-truth model ------------------------------------------------------------------
     def predict_numpy(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
-        """Next observations ``(B, obs_dim)`` from observations ``(B, obs_dim)`` and actions ``(B, action_dim)``."""
-        qpos, qvel = self.observation.state_from_obs(obs.astype(np.float64, copy=False))
-        action = np.asarray(action, dtype=np.float64)
-        if self.observation.fields:
-            return self._predict_on_batch(qpos, qvel, action)
-        return self._predict_by_rollout(qpos, qvel, action)
+        """Next observations ``(B, obs_dim)`` from observations ``(B, obs_dim)`` and actions ``(B, action_dim)``:
+        each transition a sequence of one, from the state rebuilt from its observation."""
+        return self.predict_sequence_numpy(obs, np.asarray(action)[:, None])[:, 0]
 
     def predict_sequence_numpy(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Observations ``(B, H, obs_dim)`` after each of H transitions: the state rebuilt from the start
@@ -253,50 +249,24 @@ class MujocoSimulator:
             return self._sequence_on_batch(qpos, qvel, actions)
         return self._sequence_by_rollout(qpos, qvel, actions)
 
-    def _pool(self) -> mj_rollout.Rollout:
+    def _sequence_by_rollout(self, qpos: np.ndarray, qvel: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Plain qpos/qvel observations: one ``mujoco.rollout`` call over the batch."""
         if self._rollout is None:
             self._rollout = mj_rollout.Rollout(nthread=self.num_threads)
             self._thread_data = [mujoco.MjData(self.model) for _ in range(self.num_threads)]
-        return self._rollout
-
-    def _predict_by_rollout(self, qpos: np.ndarray, qvel: np.ndarray, action: np.ndarray) -> np.ndarray:
-        """Plain qpos/qvel observations: one ``mujoco.rollout`` call over the batch."""
-        self._pool()
-        nq, nv, n = self.model.nq, self.model.nv, len(qpos)
-        if self._buffers is None or len(self._buffers[1]) != n:
-            # preallocated, so that the rollout call can skip its argument checks and allocations
-            self._buffers = (
-                [self.model] * n,
-                np.zeros((n, self._nstate)),
-                np.zeros((n, self.frame_skip, self.model.nu)),
-                np.zeros((n, self.frame_skip, self._nstate)),
-                np.zeros((n, self.frame_skip, self.model.nsensordata)),
-            )
-        models, start, control, states, sensordata = self._buffers
-        start[:, 1 : 1 + nq] = qpos  # full-physics state layout: time, qpos, qvel, act, ...
-        start[:, 1 + nq : 1 + nq + nv] = qvel
-        control[:] = action[:, None, :]
-        self._rollout.rollout(
-            models, self._thread_data, start, control, nstep=self.frame_skip, state=states, sensordata=sensordata,
-            skip_checks=True,
-        )
-        final = states[:, -1]
-        return self.observation.observe(final[:, 1 : 1 + nq].copy(), final[:, 1 + nq : 1 + nq + nv].copy(), None, None)
-
-    def _sequence_by_rollout(self, qpos: np.ndarray, qvel: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        self._pool()
         (n, horizon, nu), skip = actions.shape, self.frame_skip
         nq, nv, steps = self.model.nq, self.model.nv, horizon * skip
-        if self._sequence_buffers is None or self._sequence_buffers[2].shape[:2] != (n, steps):
-            self._sequence_buffers = (
+        if self._buffers is None or self._buffers[2].shape[:2] != (n, steps):
+            # preallocated, so that the rollout call can skip its argument checks and allocations
+            self._buffers = (
                 [self.model] * n,
                 np.zeros((n, self._nstate)),
                 np.zeros((n, steps, nu)),
                 np.zeros((n, steps, self._nstate)),
                 np.zeros((n, steps, self.model.nsensordata)),
             )
-        models, start, control, states, sensordata = self._sequence_buffers
-        start[:, 1 : 1 + nq] = qpos
+        models, start, control, states, sensordata = self._buffers
+        start[:, 1 : 1 + nq] = qpos  # full-physics state layout: time, qpos, qvel, act, ...
         start[:, 1 + nq : 1 + nq + nv] = qvel
         control.reshape(n, horizon, skip, nu)[:] = actions[:, :, None, :]  # each action held for frame_skip steps
         self._rollout.rollout(
@@ -307,41 +277,27 @@ class MujocoSimulator:
         return obs.reshape(n, horizon, -1)
 
     def _sequence_on_batch(self, qpos: np.ndarray, qvel: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Observations with derived MjData fields: each transition one ``mujoco.batch`` call that steps and
+        computes them."""
         n, horizon = actions.shape[:2]
         b, bound = self._batch_of(n)
         ids = None if n == b.nsim else np.arange(n)
         stage, fields = _STAGES[self.observation.stage], self.observation.fields
         bound["qpos"][:n], bound["qvel"][:n] = qpos, qvel
-        bound["qacc_warmstart"][:n] = 0.0  # at the start only: from there on the batch carries it
+        bound["qacc_warmstart"][:n] = 0.0  # not recoverable from an observation (MBBL did not restore it)
         before = None
         if self.observation.needs_before:
             b.forward(ids, stage=stage)
             before = {f: bound[f][:n].copy() for f in fields}
         observations = []
-        for t in range(horizon):
+        for t in range(horizon):  # from the second transition on, the batch carries the warm start
             bound["ctrl"][:n] = actions[:, t]
-            b.step(ids, nstep=self.frame_skip, stage=stage)
-            now = {f: bound[f][:n].copy() for f in fields}
+            b.step(ids, nstep=self.frame_skip, stage=stage)  # frame_skip physics steps, then the observation's stages
+            now = {f: bound[f][:n] for f in fields}
             observations.append(self.observation.observe(bound["qpos"][:n], bound["qvel"][:n], now, before))
-            before = now if self.observation.needs_before else None
+            if self.observation.needs_before:  # the next step overwrites the bound fields
+                before = {f: field.copy() for f, field in now.items()}
         return np.stack(observations, axis=1)
-
-    def _predict_on_batch(self, qpos: np.ndarray, qvel: np.ndarray, action: np.ndarray) -> np.ndarray:
-        """Observations with derived MjData fields: step and compute them in one ``mujoco.batch`` call."""
-        n = len(qpos)
-        b, bound = self._batch_of(n)
-        ids = None if n == b.nsim else np.arange(n)
-        stage = _STAGES[self.observation.stage]
-        bound["qpos"][:n], bound["qvel"][:n], bound["ctrl"][:n] = qpos, qvel, action
-        bound["qacc_warmstart"][:n] = 0.0  # not recoverable from an observation (MBBL did not restore it)
-        before = None
-        if self.observation.needs_before:
-            b.forward(ids, stage=stage)
-            before = {f: bound[f][:n].copy() for f in self.observation.fields}
-        # frame_skip physics steps, then the observation's stages at the new state
-        b.step(ids, nstep=self.frame_skip, stage=stage)
-        now = {f: bound[f][:n] for f in self.observation.fields}
-        return self.observation.observe(bound["qpos"][:n], bound["qvel"][:n], now, before)
 
     def _batch_of(self, n: int):
         if self._batch is None or self._batch.nsim < n:
@@ -358,10 +314,7 @@ class MujocoSimulator:
         return torch.as_tensor(nxt, dtype=observation.dtype).to(observation.device)
 
     def predict(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        obs = observation.detach().to("cpu", torch.float64).numpy()
-        act = action.detach().to("cpu", torch.float64).numpy()
-        nxt = self.predict_numpy(obs, act)
-        return torch.as_tensor(nxt, dtype=observation.dtype).to(observation.device)
+        return self.predict_sequence(observation, action[:, None])[:, 0]
 
     def close(self) -> None:
         if self._rollout is not None:
