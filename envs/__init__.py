@@ -18,13 +18,14 @@ from .factories import (
     termination_module,
 )
 from .gym_registration import make_gymnasium_env, register_gymnasium_envs
-from .registry import DEFINITIONS, ENV_NAMES, GYMNASIUM_IDS, env_spec
+from .registry import DEFINITIONS, ENV_NAMES, GYMNASIUM_IDS, env_spec, episode_budget_problems
 
 __all__ = [
     "DEFINITIONS",
     "ENV_NAMES",
     "GYMNASIUM_IDS",
     "env_spec",
+    "episode_budget_problems",
     "ground_truth_dynamics",
     "ground_truth_model",
     "imagined_env",

@@ -1,6 +1,8 @@
 """The suite's environments by the paper's names, in the paper's order."""
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 from torchrl_mbrl.envs.definition import EnvDefinition
 
 from .classic import ACROBOT, CARTPOLE, MOUNTAIN_CAR, PENDULUM
@@ -20,7 +22,7 @@ from .locomotion import (
 )
 from .mujoco_control import INVERTED_PENDULUM, REACHER
 
-__all__ = ["DEFINITIONS", "ENV_NAMES", "GYMNASIUM_IDS", "env_spec"]
+__all__ = ["DEFINITIONS", "ENV_NAMES", "GYMNASIUM_IDS", "env_spec", "episode_budget_problems"]
 
 # in the paper's order
 DEFINITIONS: tuple[EnvDefinition, ...] = (
@@ -67,3 +69,20 @@ def env_spec(name: str) -> EnvDefinition:
         return _BY_NAME[name]
     except (KeyError, TypeError):
         raise ValueError(f"unknown environment {name!r}; valid names: {', '.join(ENV_NAMES)}") from None
+
+
+def episode_budget_problems(name: str, total_steps: int) -> Iterator[str]:
+    """A recipe setting's relation: the problem (one line) with a budget shorter than one episode of ``name``, in
+    which no episode would be recorded and the paper's metric would have nothing to average. Nothing for an -ET
+    env (its episodes may end sooner) or a name outside the suite (a dm_control task).
+
+    Examples:
+        >>> list(episode_budget_problems("HalfCheetah", 200))
+        ['total_steps=200: less than one HalfCheetah episode (1000 steps); no episode would be recorded']
+        >>> list(episode_budget_problems("Hopper-ET", 200)), list(episode_budget_problems("Pendulum", 200))
+        ([], [])
+    """
+    spec = _BY_NAME.get(name)
+    if spec is not None and not spec.early_termination and total_steps < spec.horizon:
+        yield (f"total_steps={total_steps}: less than one {name} episode ({spec.horizon} steps); no episode would be "
+               "recorded")

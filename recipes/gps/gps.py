@@ -27,6 +27,7 @@ continues exactly). On the -ET envs every episode runs the whole horizon (the or
 from __future__ import annotations
 
 import logging
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,7 +47,8 @@ from torchrl_mbrl.modules import (
 )
 from torchrl_mbrl.planners import QuadraticCost, adjust_step_multiplier, expected_cost, kl_constrained_lqr
 from torchrl_mbrl.record import (
-    METRIC_STREAMS, Run, RunResults, RunSettings, apply_env_overrides, check_config, command_line_keys, exit_on_config_error, setting,
+    METRIC_STREAMS, Run, RunResults, RunSettings, apply_env_overrides, check_config, command_line_keys, exit_on_config_error,
+    host_checks_enabled, setting,
 )
 from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
@@ -118,17 +120,61 @@ class GPSSettings(RunSettings):
         if spec.observation_dim < 2 * spec.action_dim:
             yield (f"env={self.env}: the initial controller needs 2 state coordinates per action, {spec.observation_dim} < "
                    f"2 x {spec.action_dim}")
+        if self.metric_stream == "eval" and not self.eval_episodes:
+            yield "metric_stream=eval: needs evaluation episodes (eval_episodes > 0)"
+        if self.steps_per_iteration % spec.horizon == 0 and host_checks_enabled():  # else refused above
+            need, have = local_models_bytes(self.env, self.steps_per_iteration), physical_memory_bytes()
+            if have is not None and need > have:
+                yield (f"env={self.env}: GPS's per-step local models would need about {need / 2**30:.1f} GiB "
+                       f"({spec.horizon} steps of {2 * spec.observation_dim + spec.action_dim}-dimensional covariances, "
+                       f"{self.steps_per_iteration // spec.horizon} samples' cost Hessians), more than this machine's "
+                       f"{have / 2**30:.1f} GiB (the paper lists GPS as N/A there)")
 
 
 @dataclass
 class Iteration:
-    """What the step adjustment of the next iteration needs from this one."""
+    """What the step adjustment of the next iteration needs from this one; checkpointed as :meth:`state_dict`
+    (tensors and numbers: a checkpoint opens without this script, even with ``torch.load(weights_only=True)``)."""
 
     dynamics: LinearGaussianDynamics
     cost: QuadraticCost
     policy_linearization: LinearGaussianController
     controller: LinearGaussianController
     sample_cost: float
+
+    def state_dict(self) -> dict:
+        return {"dynamics": self.dynamics.state_dict(), "cost": self.cost.state_dict(),
+                "policy_linearization": self.policy_linearization.state_dict(),
+                "controller": self.controller.state_dict(), "sample_cost": self.sample_cost}
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> Iteration:
+        return cls(LinearGaussianDynamics(**state["dynamics"]), QuadraticCost(**state["cost"]),
+                   LinearGaussianController(**state["policy_linearization"]), LinearGaussianController(**state["controller"]),
+                   state["sample_cost"])
+
+
+def local_models_bytes(env: str, steps_per_iteration: int) -> int:
+    """The memory GPS's per-step local models need at their peak, from the sizes: the cost's second-order
+    expansion around every sample (``N T`` Hessians of ``D + A`` squared, about three copies alive), or the
+    dynamics fit's ``T - 1`` joint covariances of ``2 D + A`` squared (as many), whichever is larger, plus this
+    and the previous iteration's cost and dynamics (float64). Checked against the peak RSS of one iteration's
+    local fits and C-step at Humanoid-ET's sizes with 20- to 60-step horizons: 0.020 GiB a step, plus 0.003 for
+    the previous iteration's models, against the formula's 0.024 (24 GiB at its 1000 steps)."""
+    spec = env_spec(env)
+    T, D, A = spec.horizon, spec.observation_dim, spec.action_dim
+    samples = steps_per_iteration // T
+    peak = max(3 * samples * T * (D + A) ** 2, 3 * (T - 1) * (2 * D + A) ** 2)
+    kept = 2 * T * ((D + A) ** 2 + D * (D + A) + D * D)
+    return 8 * (peak + kept)
+
+
+def physical_memory_bytes() -> int | None:
+    """This machine's RAM (None where the OS does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 def episodes(batch, horizon: int, key) -> torch.Tensor:
@@ -180,6 +226,7 @@ def train(cfg: GPSSettings) -> RunResults:
                           total_frames=-1, device=device)
     state = {"env": env, "eval_env": eval_env, "controller": controller, "network": network, "noise": noise, "sampler": sampler,
              "trainer": trainer, "dynamics_prior": dynamics_prior, "policy_prior": policy_prior,
+             # previous: the last Iteration's state_dict() (plain tensors and numbers in the checkpoint)
              "progress": {"iteration": 0, "eta": cfg.init_eta, "step_mult": 1.0, "previous": None}}
     run.restore(state, collector)
     progress = state["progress"]
@@ -218,7 +265,9 @@ def train(cfg: GPSSettings) -> RunResults:
                 timings["s_step_s"] = time.perf_counter() - start
 
                 start = time.perf_counter()
-                previous: Iteration | None = progress["previous"]
+                previous = progress["previous"]  # an Iteration itself in checkpoints from before its state_dict
+                if isinstance(previous, dict):
+                    previous = Iteration.from_state_dict(previous)
                 mc_cost = float(sample_costs.mean(0).sum())
                 if previous is not None:  # the step size from the previous step's predicted against actual improvement
                     before = (previous.sample_cost if cfg.step_rule == "mc"
@@ -242,7 +291,7 @@ def train(cfg: GPSSettings) -> RunResults:
 
             controller.load(c_step.controller)
             progress.update(iteration=progress["iteration"] + 1, eta=c_step.eta,
-                            previous=Iteration(dynamics, cost, linearization, c_step.controller, mc_cost))
+                            previous=Iteration(dynamics, cost, linearization, c_step.controller, mc_cost).state_dict())
             if cfg.sample_on_policy:
                 sampler.switch("policy")
             if cfg.eval_episodes:

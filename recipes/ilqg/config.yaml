@@ -42,7 +42,7 @@ whiten_targets: false
 model_lr: 1.0e-3
 model_batch_size: 32
 model_epochs: 5
-init_random_steps: 1000
+init_random_steps: 1000       # uniform random steps before the first fit; the true model (ground_truth) plans from step 0
 buffer_size: 200000
 
 # run bookkeeping (torchrl_mbrl.record.Run)

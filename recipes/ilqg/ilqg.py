@@ -9,7 +9,8 @@ true simulator), or through a learned ensemble (``model=ensemble``):
 Per-env settings (budgets, batch sizes) are in ``env_overrides.yaml``, which the command line beats. Logs
 ``train/episode_return``, ``time/planning_s`` (seconds per action) and its split into ``time/linearize_s``,
 ``time/quadratize_s``, ``time/backward_s`` and ``time/forward_s`` per env step, ``plan/accepted_steps`` (the
-share of line searches that moved a candidate), and with an ensemble ``model/*`` and ``time/model_fit_s``;
+share of line searches that moved a candidate), ``plan/nonfinite_candidates`` (the share of candidates whose cost
+went NaN or inf), and with an ensemble ``model/*`` and ``time/model_fit_s``;
 writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps (``resume=true`` continues).
 CartPole and Acrobot threshold their actions, so their action Jacobian is zero: there iLQG keeps the best of
 its warm-started random sequences.
@@ -29,14 +30,14 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import InitTracker, TransformedEnv
 
 from torchrl_mbrl.envs import RewardFunction
-from torchrl_mbrl.envs.derivatives import LINEARIZATIONS
+from torchrl_mbrl.envs.derivatives import LINEARIZATIONS, linearization_method
 from torchrl_mbrl.modules import ACTIVATIONS, EnsembleWorldModel
 from torchrl_mbrl.planners import DampingSchedule, ILQRPlanner
 from torchrl_mbrl.record import (
     Run, RunResults, RunSettings, apply_env_overrides, check_config, command_line_keys, exit_on_config_error, setting,
 )
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, ground_truth_dynamics, make_env
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, ground_truth_dynamics, make_env
 from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
 
 HERE = Path(__file__).resolve().parent
@@ -80,6 +81,15 @@ class ILQGSettings(RunSettings):
 
     def relations(self):
         yield from super().relations()
+        yield from episode_budget_problems(self.env, self.total_steps)
+        if self.model == "ensemble" and self.init_random_steps >= self.total_steps:
+            yield (f"init_random_steps={self.init_random_steps}: not below total_steps={self.total_steps}: the planner "
+                   "would never act")
+        if self.model == "ground_truth" and self.linearization in ("autograd", "mjd"):
+            try:  # the method the true dynamics of this env support (cheap: no simulator step)
+                linearization_method(ground_truth_dynamics(self.env, num_threads=1), self.linearization)
+            except ValueError as exc:
+                yield f"linearization={self.linearization}: not for env={self.env}: {exc}"
         if not self.min_damping <= self.damping <= self.max_damping:
             yield (f"damping={self.damping}: must lie in [min_damping, max_damping] = [{self.min_damping}, "
                    f"{self.max_damping}]")
@@ -103,7 +113,10 @@ def make_planner(cfg: ILQGSettings, model, env, seed: int) -> ILQRPlanner:
 
 def train(cfg: ILQGSettings) -> RunResults:
     """One run; ``cfg`` as :func:`configure` leaves it (env overrides merged)."""
-    run = Run.from_config(cfg.to_dict(), algorithm="ilqg")
+    learned = cfg.model == "ensemble"
+    # init_random_steps is the ensemble's: the true model plans from step 0, in batches (log rows, checkpoints)
+    # of frames_per_batch from the start, not one batch of the first init_random_steps
+    run = Run.from_config(cfg.to_dict(), algorithm="ilqg", random_steps=cfg.init_random_steps if learned else 0)
     env_seed, planner_seed, model_seed = spawn_seeds(cfg.seed, 3)
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
@@ -111,7 +124,6 @@ def train(cfg: ILQGSettings) -> RunResults:
     # InitTracker marks episode starts, where the planner draws fresh candidates
     env = make_env(cfg.env, seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
     env = env.append_transform(InitTracker()) if isinstance(env, TransformedEnv) else TransformedEnv(env, InitTracker())
-    learned = cfg.model == "ensemble"
     if learned:
         spec = env_spec(cfg.env)
         model = EnsembleWorldModel(
@@ -133,8 +145,11 @@ def train(cfg: ILQGSettings) -> RunResults:
     if learned:
         state.update(model=model, trainer=trainer, buffer=buffer)
     run.restore(state, collector)
-
-    accepted_before = attempted_before = 0
+    # each batch logs its own share and seconds, without the collector's probing call on creation (no action
+    # of the run; in a resumed run it fell into the first batch's share, which a straight run does not have)
+    accepted_before, attempted_before = planner.accepted_steps, planner.attempted_steps
+    nonfinite_before, evaluated_before = planner.nonfinite_candidates, planner.evaluated_candidates
+    planner.reset_timings()
     with run:
         for batch in run.collect(collector):
             run.record(batch)
@@ -147,6 +162,10 @@ def train(cfg: ILQGSettings) -> RunResults:
             if attempted:
                 metrics["plan/accepted_steps"] = (planner.accepted_steps - accepted_before) / attempted
             accepted_before, attempted_before = planner.accepted_steps, planner.attempted_steps
+            evaluated = planner.evaluated_candidates - evaluated_before
+            if evaluated:  # the share of planned candidates whose cost went NaN or inf (ranked last, redrawn)
+                metrics["plan/nonfinite_candidates"] = (planner.nonfinite_candidates - nonfinite_before) / evaluated
+            nonfinite_before, evaluated_before = planner.nonfinite_candidates, planner.evaluated_candidates
             if learned:
                 transitions, rejected = drop_nonfinite(batch)
                 if rejected:

@@ -20,9 +20,11 @@ The phase is a function of the env step (the schedule is fixed by the config) an
 policy that acts in it, so a run killed in any phase resumes there. Logs ``train/episode_return``,
 ``time/planning_s``, ``time/model_fit_s``, ``distill/*``, ``eval/episode_return`` (the cloned policy's
 deterministic episodes after each distillation), the PPO losses, and each schedule phase's seconds
-(``results.metrics["<phase>_s"]``: collection and updates together); the results' ``phase_seconds`` split the
-time by kind of work instead (acting, model_fit, policy_update: cloning and PPO, evaluation, relabelling);
-writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps.
+(``results.metrics["<phase>_s"]``: collection and updates together), and ``data/rejected_transitions`` (steps
+with a NaN or inf left out of the model's data, the demonstrations, or PPO's update with the steps whose advantages
+it reaches); the results' ``phase_seconds`` split the time by kind of work instead (acting, model_fit,
+policy_update: cloning and PPO, evaluation, relabelling); writes ``run_dir/results.json``; checkpoints every
+``checkpoint_every`` steps.
 """
 from __future__ import annotations
 
@@ -43,11 +45,12 @@ from torchrl_mbrl.modules import ACTIVATIONS, EnsembleWorldModel, RunningMoments
 from torchrl_mbrl.planners import MPCPlanner, RandomShootingOptimizer
 from torchrl_mbrl.record import ClipPPOSettings, Run, RunResults, check_config, exit_on_config_error, setting
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, imagined_env, make_env
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, imagined_env, make_env
 from torchrl_mbrl.trainers import BehaviourCloning, DynamicsTrainer, PPOTrainer, drop_nonfinite, expert_actions
 
 log = logging.getLogger(__name__)
 PHASES = ("random", "model_based", "dagger", "ppo")
+OBSERVATIONS = ("observation", ("next", "observation"))  # what the policy's whitener learns from
 DAGGER_ACTORS = ("initial", "distilled")  # who plays DAgger's episodes: the untrained policy (what ran) or the clone
 
 
@@ -96,11 +99,16 @@ class MBMFSettings(ClipPPOSettings):
                    f"distillation trains on (model_based_steps x (1 - bc_validation_ratio))")
         if self.pretrain_whitening and not self.observation_norm:
             yield "pretrain_whitening=true: needs the policy's whitener (observation_norm=true)"
+        if self.buffer_size < max(self.init_random_steps, self.model_batch_steps):
+            yield (f"buffer_size={self.buffer_size}: less than one batch of the model's data (init_random_steps="
+                   f"{self.init_random_steps}, then model_batch_steps={self.model_batch_steps})")
         if self.env in ENV_NAMES:
             schedule = Schedule.from_settings(self)
             if self.total_steps <= schedule.ppo_start:
                 yield (f"total_steps={self.total_steps}: the random, model-based and DAgger phases take "
                        f"{schedule.ppo_start} steps; PPO needs some")
+            else:
+                yield from episode_budget_problems(self.env, self.total_steps)
 
 
 @dataclass(frozen=True)
@@ -260,16 +268,18 @@ def train(cfg: MBMFSettings) -> RunResults:
                     relabelled.set("action", expert_actions(planner, relabelled.get("observation"),
                                                             chunk_size=cfg.relabel_chunk))
                 metrics["time/relabel_s"] = relabel_time.seconds
-                cloning.add(relabelled)
+                metrics["data/rejected_transitions"] = cloning.add(relabelled)  # without NaN states or expert actions
                 if cfg.pretrain_whitening:
                     moments.update(relabelled.get("observation"))
                 metrics.update(distill())
             else:
                 with run.timed("policy_update"):
-                    metrics.update(ppo.update(batch, step - schedule.ppo_start))
-                    moments.update_from(batch)  # the next batch is whitened with every observation so far
+                    metrics.update(ppo.update(batch, step - schedule.ppo_start))  # leaves out steps that hold a NaN
+                    # the next batch is whitened with every (finite) observation so far
+                    moments.update_from(drop_nonfinite(batch, OBSERVATIONS)[0])
                     collector.update_policy_weights_()
             if step == schedule.ppo_start and phase != "ppo":  # pretraining done: PPO from the clone
+                # with no gradient on it (cloning leaves none, PPO clears any), as a resume from this checkpoint has
                 hand_over_to("actor")
             now = time.perf_counter()
             key = f"{phase}_s"

@@ -15,9 +15,12 @@ uniform random steps, each iteration:
 
     python recipes/mb_mpo/mb_mpo.py env=Pendulum seed=0
 
-Logs ``train/episode_return``, ``imagined/pre_return``, ``imagined/post_return``, ``train/kl``, ``model/*``
-and ``time/model_fit_s``, ``time/imagination_s``, ``time/adaptation_s``, ``time/outer_step_s`` against env
-steps; writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps.
+Logs ``train/episode_return``, ``imagined/pre_return``, ``imagined/post_return``, ``train/kl``, ``model/*``,
+``data/rejected_transitions`` and ``imagined/rejected_rollouts`` (real transitions and imagined rollouts with a
+NaN or inf, never learned from; every task keeps as many rollouts as the task with the fewest finite ones) and
+``time/model_fit_s``, ``time/imagination_s``, ``time/adaptation_s``, ``time/outer_step_s`` against env steps;
+writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps (a larger ``total_steps`` extends a
+finished run as if it had been the budget).
 """
 from __future__ import annotations
 
@@ -33,7 +36,8 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import InitTracker, TransformedEnv
 from torchrl.objectives.value.functional import generalized_advantage_estimate, reward2go
 
-from torchrl_mbrl.collectors import ImaginedCollector, InitialStateSampler
+from torchrl_mbrl.collectors import ImaginedCollector, InitialStateSampler, drop_nonfinite_rollouts
+from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import EnsembleWorldModel, LinearFeatureBaseline, TaskCyclingPolicy, gaussian_actor
 from torchrl_mbrl.objectives import MAMLTRPOLoss
 from torchrl_mbrl.record import EnsembleDynaSettings, Run, RunResults, check_config, exit_on_config_error, setting
@@ -66,6 +70,14 @@ class MBMPOSettings(EnsembleDynaSettings):
         yield from super().relations()
         if self.tasks % self.num_members:
             yield f"tasks={self.tasks}: a multiple of num_members={self.num_members} (each member takes tasks // members tasks)"
+        if self.init_random_steps >= self.total_steps:
+            yield (f"init_random_steps={self.init_random_steps}: below total_steps={self.total_steps}, or the run "
+                   "only acts at random")
+        if self.env in ENV_NAMES:
+            batch = max(self.init_random_steps, self.tasks * env_spec(self.env).horizon)
+            if self.buffer_size < batch:  # else the first fit already misses part of its batch
+                yield (f"buffer_size={self.buffer_size}: at least one batch of real data ({batch} steps: the larger of "
+                       f"init_random_steps and tasks x the env's horizon)")
 
 
 def task_advantages(batch, baseline: LinearFeatureBaseline, tasks: int, *, gamma: float, lmbda: float, reg: float):
@@ -133,25 +145,35 @@ def train(cfg: MBMPOSettings) -> RunResults:
         return task_advantages(batch, baseline, cfg.tasks, gamma=cfg.gamma, lmbda=cfg.gae_lambda, reg=cfg.baseline_reg)
 
     def by_task(batch):
-        return batch.reshape(cfg.tasks, cfg.rollouts_per_task, horizon)
+        return batch.reshape(cfg.tasks, -1, horizon)
+
+    def imagine(phase: str, **kwargs):
+        """Rollouts on each task's member with their advantages, less those the model made non-finite (as many
+        dropped from every task, so that the tasks stay equal in size)."""
+        batch, dropped = drop_nonfinite_rollouts(source.rollout(members=members, **kwargs), phase=phase, model=model,
+                                                 groups=cfg.tasks, group_name="task")
+        return advantages(batch), dropped
 
     def meta_phase() -> dict[str, float]:
         """``maml_steps`` MAML-TRPO steps; leaves the adapted policies of the last step to the collector."""
         timing = {"time/imagination_s": 0.0, "time/adaptation_s": 0.0, "time/outer_step_s": 0.0}
-        kls, pre_returns, post_returns = [], [], []
+        kls, pre_returns, post_returns, rejected = [], [], [], 0
         adapted = None
         for _ in range(cfg.maml_steps):
             start = time.perf_counter()
-            pre = advantages(source.rollout(members=members))  # the meta-policy on each task's member
+            pre, dropped = imagine("MB-MPO pre-adaptation imagination")  # the meta-policy on each task's member
             timing["time/imagination_s"] += time.perf_counter() - start
             start = time.perf_counter()
             adapted = loss.adapt(by_task(pre))  # one policy-gradient step per task
             timing["time/adaptation_s"] += time.perf_counter() - start
             start = time.perf_counter()
-            post = advantages(source.rollout(members=members, task_params=adapted))
+            post, dropped_post = imagine("MB-MPO post-adaptation imagination", task_params=adapted)
+            rejected += dropped + dropped_post
             timing["time/imagination_s"] += time.perf_counter() - start
             start = time.perf_counter()
             stats = loss.update(by_task(pre), by_task(post))  # the outer step, through the inner one
+            check_finite("MB-MPO meta step", pre_advantage=pre.get("advantage"), post_advantage=post.get("advantage"),
+                         actor=actor, adapted=adapted)
             timing["time/outer_step_s"] += time.perf_counter() - start
             kls.append(float(stats["kl"]))
             pre_returns.append(float(pre.get(("next", "reward")).sum(-2).mean()))
@@ -159,32 +181,42 @@ def train(cfg: MBMPOSettings) -> RunResults:
         # the real paths come from the last step's adapted policies, computed before its outer step (the original)
         behaviour.set_task_params(adapted)
         return {**timing, "train/kl": sum(kls) / len(kls), "imagined/pre_return": pre_returns[-1],
-                "imagined/post_return": post_returns[-1]}
+                "imagined/post_return": post_returns[-1], "imagined/rejected_rollouts": rejected}
+
+    def learn() -> dict[str, float]:
+        """Refit the members on every stored transition, then meta-train."""
+        with run.timed("model_fit") as fit_time:
+            fit = trainer.fit(buffer)
+        metrics = {"time/model_fit_s": fit_time.seconds, "model/epochs": fit.epochs,
+                   "model/final_train_loss": fit.train_loss[-1]}
+        with run.timed("policy_update"):  # imagined rollouts, adaptation and outer steps
+            metrics.update(meta_phase())
+        log.info("env step %d: model fit %.1f s (%d epochs), %d MAML steps: imagination %.1f s, adaptation "
+                 "%.1f s, outer steps %.1f s; imagined return %.1f before adaptation, %.1f after",
+                 run.env_steps, metrics["time/model_fit_s"], fit.epochs, cfg.maml_steps,
+                 metrics["time/imagination_s"], metrics["time/adaptation_s"], metrics["time/outer_step_s"],
+                 metrics["imagined/pre_return"], metrics["imagined/post_return"])
+        return metrics
 
     collector = Collector(env, run.time_actions(behaviour), frames_per_batch=run.collector_frames, total_frames=-1,
                           device=device, init_random_frames=run.random_steps)
     state = {"env": env, "actor": actor, "behaviour": behaviour, "model": model, "trainer": trainer,
-             "buffer": buffer, "imagined": imagined, "source": source}
+             "buffer": buffer, "imagined": imagined, "source": source, "meta_phase_skipped": False}
     run.restore(state, collector)
 
     with run:
+        if state["meta_phase_skipped"] and not run.done:  # a finished run extended: what its last batch skipped
+            run.log(learn())
+            state["meta_phase_skipped"] = False
         for batch in run.collect(collector):  # random steps, then one path per task with its adapted policy
             run.record(batch)
             transitions, rejected = drop_nonfinite(batch)  # one NaN row would poison every refit
             buffer.extend(transitions)
             metrics = {"data/rejected_transitions": rejected}
-            if not run.done:  # no meta-training after the last real batch: nothing would use it
-                with run.timed("model_fit") as fit_time:
-                    fit = trainer.fit(buffer)
-                metrics.update({"time/model_fit_s": fit_time.seconds, "model/epochs": fit.epochs,
-                                "model/final_train_loss": fit.train_loss[-1]})
-                with run.timed("policy_update"):  # imagined rollouts, adaptation and outer steps
-                    metrics.update(meta_phase())
-                log.info("env step %d: model fit %.1f s (%d epochs), %d MAML steps: imagination %.1f s, adaptation "
-                         "%.1f s, outer steps %.1f s; imagined return %.1f before adaptation, %.1f after",
-                         run.env_steps, metrics["time/model_fit_s"], fit.epochs, cfg.maml_steps,
-                         metrics["time/imagination_s"], metrics["time/adaptation_s"], metrics["time/outer_step_s"],
-                         metrics["imagined/pre_return"], metrics["imagined/post_return"])
+            if run.done:  # no meta-training after the last real batch: nothing would use it, unless the run is extended
+                state["meta_phase_skipped"] = True
+            else:
+                metrics.update(learn())
             run.log(metrics)
             run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)

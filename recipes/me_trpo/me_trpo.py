@@ -13,9 +13,11 @@ mbbl-metrpo ran it for the benchmark. After uniform random paths, each outer ite
 
     python recipes/me_trpo/me_trpo.py env=Pendulum seed=0
 
-Logs ``train/episode_return`` (real paths), ``imagined/return``, ``train/kl``, ``model/*`` and
-``time/model_fit_s``, ``time/imagination_s``, ``time/policy_update_s`` against env steps; writes
-``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps (``resume=true`` continues).
+Logs ``train/episode_return`` (real paths), ``imagined/return``, ``train/kl``, ``model/*``,
+``data/rejected_transitions`` and ``imagined/rejected_rollouts`` (real transitions and imagined rollouts with a
+NaN or inf, never learned from) and ``time/model_fit_s``, ``time/imagination_s``, ``time/policy_update_s``
+against env steps; writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps
+(``resume=true`` continues; a larger ``total_steps`` extends a finished run as if it had been the budget).
 """
 from __future__ import annotations
 
@@ -33,7 +35,8 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import ValueEstimators
 
-from torchrl_mbrl.collectors import MEMBER_MODES, ImaginedCollector, InitialStateSampler
+from torchrl_mbrl.collectors import MEMBER_MODES, ImaginedCollector, InitialStateSampler, drop_nonfinite_rollouts
+from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import EnsembleWorldModel, LinearFeatureBaseline, gaussian_actor, reset_log_std
 from torchrl_mbrl.objectives import TRPOLoss
 from torchrl_mbrl.record import (
@@ -70,9 +73,19 @@ class METRPOSettings(EnsembleDynaSettings):
 
     def relations(self):
         yield from super().relations()
-        horizon = self.imagined_horizon or (env_spec(self.env).horizon if self.env in ENV_NAMES else None)
+        episode = env_spec(self.env).horizon if self.env in ENV_NAMES else None
+        horizon = self.imagined_horizon or episode
         if horizon is not None and self.imagined_steps < horizon:
             yield f"imagined_steps={self.imagined_steps}: at least one rollout of the horizon ({horizon} for {self.env})"
+        if episode is None:
+            return
+        if self.random_paths * episode >= self.total_steps:
+            yield (f"random_paths={self.random_paths}: its {self.random_paths * episode} steps leave none of "
+                   f"total_steps={self.total_steps} to the policy")
+        paths = max(self.random_paths, self.onpolicy_paths)
+        if self.buffer_size < paths * episode:  # else the first fit already misses part of its batch
+            yield (f"buffer_size={self.buffer_size}: at least one batch of real data ({paths * episode} steps: "
+                   f"{paths} paths of {episode})")
 
 
 def imagined_rollouts(imagined_steps: int, parallel_rollouts: int, horizon: int) -> int:
@@ -133,10 +146,12 @@ def train(cfg: METRPOSettings) -> RunResults:
 
     def policy_phase() -> dict[str, float]:
         """``trpo_iterations`` TRPO steps, each on a fresh imagined batch."""
-        kls, returns, imagination_s, update_s = [], [], 0.0, 0.0
+        kls, returns, imagination_s, update_s, rejected = [], [], 0.0, 0.0, 0
         for _ in range(cfg.trpo_iterations):
             start = time.perf_counter()
-            batch = source.rollout()
+            # a rollout the model made non-finite would make GAE, the baseline's fit and the step NaN
+            batch, dropped = drop_nonfinite_rollouts(source.rollout(), phase="ME-TRPO policy phase", model=model)
+            rejected += dropped
             imagination_s += time.perf_counter() - start
             start = time.perf_counter()
             batch.set(("next", "terminated"), batch.get(("next", "done")).clone())  # rllab: no bootstrap at path ends
@@ -144,41 +159,53 @@ def train(cfg: METRPOSettings) -> RunResults:
                 loss.value_estimator(batch)  # GAE on the baseline fitted to the previous batch
             stats = loss.update_actor(batch)
             baseline.fit(batch)  # on GAE's targets (advantage + baseline), as the original's sampler did
+            # a NaN advantage would have the step rejected silently, freezing the policy: stop here instead
+            check_finite("ME-TRPO TRPO step", advantage=batch.get("advantage"), actor=actor, baseline=baseline)
             update_s += time.perf_counter() - start
             kls.append(float(stats["kl"]))
             returns.append(float(batch.get(("next", "reward")).sum(-2).mean()))
-        return {"train/kl": sum(kls) / len(kls), "imagined/return": returns[-1],
+        return {"train/kl": sum(kls) / len(kls), "imagined/return": returns[-1], "imagined/rejected_rollouts": rejected,
                 "time/imagination_s": imagination_s, "time/policy_update_s": update_s,
                 "imagined/steps_per_s": cfg.trpo_iterations * source.frames_per_batch / max(imagination_s, 1e-9)}
+
+    def learn() -> dict[str, float]:
+        """Refit the ensemble on every real transition, then the policy phase."""
+        with run.timed("model_fit") as fit_time:
+            fit = trainer.fit(buffer)
+        metrics = {"time/model_fit_s": fit_time.seconds, "model/epochs": fit.epochs,
+                   "model/final_train_loss": fit.train_loss[-1]}
+        if fit.val_mse:  # the last validation, mean over members
+            metrics["model/val_mse"] = sum(fit.val_mse[-1]) / len(fit.val_mse[-1])
+        with run.timed("policy_update"):  # the imagined rollouts included
+            if cfg.reset_log_std:
+                reset_log_std(actor, cfg.init_log_std)
+            metrics.update(policy_phase())
+            collector.update_policy_weights_()
+        log.info("env step %d: model fit %.1f s (%d epochs), %d TRPO steps: imagination %.1f s, updates %.1f s, "
+                 "imagined return %.1f", run.env_steps, metrics["time/model_fit_s"], fit.epochs,
+                 cfg.trpo_iterations, metrics["time/imagination_s"], metrics["time/policy_update_s"],
+                 metrics["imagined/return"])
+        return metrics
 
     collector = Collector(env, run.time_actions(actor), frames_per_batch=run.collector_frames, total_frames=-1,
                           device=device, init_random_frames=run.random_steps)
     state = {"env": env, "actor": actor, "baseline": baseline, "model": model, "trainer": trainer, "buffer": buffer,
-             "imagined": imagined, "source": source}
+             "imagined": imagined, "source": source, "policy_phase_skipped": False}
     run.restore(state, collector)
 
     with run:
+        if state["policy_phase_skipped"] and not run.done:  # a finished run extended: what its last batch skipped
+            run.log(learn())
+            state["policy_phase_skipped"] = False
         for batch in run.collect(collector):  # random paths, then on-policy paths after each policy phase
             run.record(batch)
             transitions, rejected = drop_nonfinite(batch)  # one NaN row would poison every refit
             buffer.extend(transitions)
             metrics = {"data/rejected_transitions": rejected}
-            if not run.done:  # no policy phase after the last real batch: nothing would use it
-                with run.timed("model_fit") as fit_time:
-                    fit = trainer.fit(buffer)
-                metrics.update({"time/model_fit_s": fit_time.seconds, "model/epochs": fit.epochs,
-                                "model/final_train_loss": fit.train_loss[-1]})
-                if fit.val_mse:  # the last validation, mean over members
-                    metrics["model/val_mse"] = sum(fit.val_mse[-1]) / len(fit.val_mse[-1])
-                with run.timed("policy_update"):  # the imagined rollouts included
-                    if cfg.reset_log_std:
-                        reset_log_std(actor, cfg.init_log_std)
-                    metrics.update(policy_phase())
-                    collector.update_policy_weights_()
-                log.info("env step %d: model fit %.1f s (%d epochs), %d TRPO steps: imagination %.1f s, updates %.1f s, "
-                         "imagined return %.1f", run.env_steps, metrics["time/model_fit_s"], fit.epochs,
-                         cfg.trpo_iterations, metrics["time/imagination_s"], metrics["time/policy_update_s"],
-                         metrics["imagined/return"])
+            if run.done:  # no policy phase after the last real batch: nothing would use it, unless the run is extended
+                state["policy_phase_skipped"] = True
+            else:
+                metrics.update(learn())
             run.log(metrics)
             run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)

@@ -14,12 +14,14 @@ One iteration is one episode (``horizon`` env steps) with the controller's deter
 
 ``x0`` and ``S0`` are the mean and covariance of ``initial_state_samples`` resets of the env (its own initial-state
 distribution). Logs ``train/episode_return``, ``pilco/expected_return`` (after the policy search), the model's
-``pilco/noise`` and ``pilco/model_objective`` (the best bound of the fit, minus the curb), ``pilco/policy_evaluations``, and seconds per iteration split into
+``pilco/noise`` and ``pilco/model_objective`` (the best bound of the fit, minus the curb), ``pilco/policy_evaluations``,
+``data/rejected_transitions`` (transitions with a NaN or inf, left out of the model's data), and seconds per iteration split into
 ``time/model_fit_s`` and ``time/policy_search_s``; writes ``run_dir/results.json``; checkpoints at iteration ends.
 On the -ET envs an iteration is ``horizon`` env steps, which may hold several episodes.
 """
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -37,6 +39,9 @@ from torchrl_mbrl.objectives import PILCOLoss
 from torchrl_mbrl.record import Run, RunResults, RunSettings, check_config, exit_on_config_error, setting
 from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
+from torchrl_mbrl.trainers import drop_nonfinite
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -118,7 +123,11 @@ def train(cfg: PILCOSettings) -> RunResults:
     with run:
         for batch in run.collect(collector):  # one episode with the controller
             run.record(batch)
-            buffer.extend(batch.reshape(-1).select("observation", "action", ("next", "observation")))
+            # a NaN or inf transition would make every prediction of the GP NaN: left out, counted
+            transitions, rejected = drop_nonfinite(batch.select("observation", "action", ("next", "observation")))
+            if rejected:
+                log.warning("rejected %d transitions with non-finite values at env step %d", rejected, run.env_steps)
+            buffer.extend(transitions)
             # the generator places the first fit's inducing inputs; seeded by the step, so a resumed run redraws the same
             generator = torch.Generator().manual_seed(model_seed + run.env_steps)
             with run.timed("model_fit") as fit_time:
@@ -127,7 +136,8 @@ def train(cfg: PILCOSettings) -> RunResults:
                 expected_return, evaluations = search_policy(loss, start, cfg.policy_iterations)
             run.log({"pilco/expected_return": expected_return, "pilco/policy_evaluations": evaluations,
                      "pilco/noise": float(model.gp.noise.detach()), "pilco/model_objective": max(bound, default=float("nan")),
-                     "time/model_fit_s": fit_time.seconds, "time/policy_search_s": search_time.seconds})
+                     "data/rejected_transitions": rejected, "time/model_fit_s": fit_time.seconds,
+                     "time/policy_search_s": search_time.seconds})
             run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)
 

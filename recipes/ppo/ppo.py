@@ -9,7 +9,8 @@ raw action); ``clip_actions=true`` clips it to [-1, 1] first.
 
     python recipes/ppo/ppo.py env=CartPole seed=0 total_steps=200000
 
-Logs ``train/episode_return`` (and ``train/loss_*``, ``train/lr``, ``time/updates_per_s``) against env steps;
+Logs ``train/episode_return`` (and ``train/loss_*``, ``train/lr``, ``time/updates_per_s``, and
+``data/rejected_transitions``: steps left out of the update because they hold or depend on a NaN) against env steps;
 writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps.
 """
 from __future__ import annotations
@@ -24,8 +25,8 @@ from torchrl.envs import ClipTransform, TransformedEnv
 
 from torchrl_mbrl.modules import RunningMoments, gaussian_actor, value_network
 from torchrl_mbrl.record import ClipPPOSettings, Run, RunResults, check_config, exit_on_config_error, setting
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
-from torchrl_mbrl.trainers import PPOTrainer
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, make_env
+from torchrl_mbrl.trainers import PPOTrainer, drop_nonfinite
 
 
 @dataclass
@@ -34,6 +35,10 @@ class PPOSettings(ClipPPOSettings):
     :class:`~torchrl_mbrl.record.ClipPPOSettings`."""
 
     env: str = setting(choices=ENV_NAMES)
+
+    def relations(self):
+        yield from super().relations()
+        yield from episode_budget_problems(self.env, self.total_steps)
 
 
 def train(cfg: PPOSettings) -> RunResults:
@@ -62,8 +67,10 @@ def train(cfg: PPOSettings) -> RunResults:
         for batch in run.collect(collector):  # collect one on-policy batch
             run.record(batch)
             with run.timed("policy_update"):
-                metrics = ppo.update(batch, run.env_steps)  # GAE, then clipped-surrogate and value epochs over minibatches
-                moments.update_from(batch)  # the next batch is whitened with every observation so far
+                # GAE, then clipped-surrogate and value epochs over minibatches; steps that hold a NaN are left out
+                metrics = ppo.update(batch, run.env_steps)
+                # the next batch is whitened with every (finite) observation so far
+                moments.update_from(drop_nonfinite(batch, ["observation", ("next", "observation")])[0])
                 collector.update_policy_weights_()
             run.log(metrics)
             run.end_of_batch(state)  # checkpoint when due

@@ -5,11 +5,12 @@ Soft Actor-Critic, Haarnoja et al. 2018, https://arxiv.org/abs/1812.05905 (autom
     python recipes/sac/sac.py env=Pendulum seed=0 total_steps=200000
     python recipes/sac/sac.py env=HalfCheetah logger=wandb resume=true
 
-Logs ``train/episode_return`` (and ``train/loss_*``, ``train/alpha``, ``time/updates_per_s``) against env
-steps; writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps.
+Logs ``train/episode_return`` (and ``train/loss_*``, ``train/alpha``, ``time/updates_per_s``, and
+``data/rejected_transitions``: transitions with a NaN or inf kept out of the buffer) against env steps; writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps.
 """
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 
@@ -20,10 +21,14 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SACLoss, SoftUpdate
 
+from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import gaussian_actor, q_network
 from torchrl_mbrl.record import OffPolicySettings, Run, RunResults, check_config, exit_on_config_error, setting
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, make_env
+from torchrl_mbrl.trainers import drop_nonfinite
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -33,6 +38,10 @@ class SACSettings(OffPolicySettings):
 
     env: str = setting(choices=ENV_NAMES)
     alpha_init: float = setting(gt=0)
+
+    def relations(self):
+        yield from super().relations()
+        yield from episode_budget_problems(self.env, self.total_steps)
 
 
 def train(cfg: SACSettings) -> RunResults:
@@ -79,13 +88,19 @@ def train(cfg: SACSettings) -> RunResults:
     with run:
         for batch in run.collect(collector):  # collect
             run.record(batch)
-            buffer.extend(batch.reshape(-1))  # store
+            transitions, rejected = drop_nonfinite(batch)  # store; a NaN row would poison every update that samples it
+            if rejected:
+                log.warning("rejected %d transitions with non-finite values at env step %d", rejected, run.env_steps)
+            buffer.extend(transitions)
+            metrics = {"data/rejected_transitions": rejected}
             if run.env_steps > max(cfg.init_random_steps, cfg.warmup_steps):  # update, utd_ratio steps per env step
                 start, n_updates = time.perf_counter(), max(1, int(cfg.utd_ratio * batch.numel()))
                 with run.timed("policy_update"):
                     for _ in range(n_updates):
-                        metrics = update()
-                run.log({**metrics, "time/updates_per_s": n_updates / (time.perf_counter() - start)})
+                        metrics.update(update())
+                metrics["time/updates_per_s"] = n_updates / (time.perf_counter() - start)
+                check_finite("SAC updates", networks=loss)  # fail here, not at a later action
+            run.log(metrics)
             if cfg.eval_every and run.env_steps % cfg.eval_every == 0:  # the deterministic policy, rlkit's eval
                 run.evaluate(actor, eval_env, steps=cfg.eval_steps)
             run.end_of_batch(state)  # checkpoint when due

@@ -41,7 +41,7 @@ from torchrl_mbrl.record import (
     Run, RunResults, RunSettings, apply_env_overrides, check_config, command_line_keys, exit_on_config_error, setting,
 )
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, ground_truth_dynamics, make_env
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, ground_truth_dynamics, make_env
 from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
 
 HERE = Path(__file__).resolve().parent
@@ -123,6 +123,10 @@ class ShootingSettings(RunSettings):
             yield f"action_repeat={self.action_repeat}: the suite's envs keep MBBL's own frame skip; use 1"
         if self.optimizer == "cem" and self.num_elites > self.population:
             yield f"num_elites={self.num_elites}: at most population={self.population}"
+        if learned and self.init_random_steps is not None and self.init_random_steps >= self.total_steps:
+            yield (f"init_random_steps={self.init_random_steps}: at least total_steps={self.total_steps}, so the "
+                   f"planner would never act")
+        yield from episode_budget_problems(self.env, self.total_steps)  # nothing for a dm_control task
         layers = None if self.hidden_sizes is None else len(self.hidden_sizes) + 1
         if learned and isinstance(self.weight_decay, list) and layers is not None and len(self.weight_decay) != layers:
             yield (f"weight_decay={self.weight_decay}: one value, or one per layer ({layers} for hidden_sizes="

@@ -15,8 +15,10 @@ for the benchmark. Each stage:
     python recipes/slbo/slbo.py env=Pendulum seed=0
 
 Logs ``eval/episode_return``, ``train/episode_return`` (the noisy collection), ``imagined/return``,
-``train/kl``, ``model/*`` and ``time/model_fit_s``, ``time/imagination_s``, ``time/policy_update_s``
-against env steps; writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps.
+``train/kl``, ``model/*``, ``data/rejected_transitions`` and ``imagined/rejected_rollouts`` (real transitions
+and imagined rollouts with a NaN or inf, never learned from) and ``time/model_fit_s``, ``time/imagination_s``,
+``time/policy_update_s`` against env steps; writes ``run_dir/results.json``; checkpoints every
+``checkpoint_every`` steps.
 """
 from __future__ import annotations
 
@@ -32,7 +34,8 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import ValueEstimators
 
-from torchrl_mbrl.collectors import ImaginedCollector, InitialStateSampler
+from torchrl_mbrl.collectors import ImaginedCollector, InitialStateSampler, drop_nonfinite_rollouts
+from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import EnsembleWorldModel, OrnsteinUhlenbeckNoise, RunningMoments, gaussian_actor, value_network
 from torchrl_mbrl.modules.activations import ACTIVATIONS
 from torchrl_mbrl.objectives import MultiStepDynamicsLoss, TRPOLoss
@@ -82,6 +85,12 @@ class SLBOSettings(DynaSettings):
             yield f"imagined_steps={self.imagined_steps}: at least one rollout of the horizon ({horizon} for {self.env})"
         if self.metric_stream == "eval" and self.eval_steps < (horizon or 1):
             yield f"eval_steps={self.eval_steps}: metric_stream=eval needs at least one episode ({horizon} steps)"
+        if self.buffer_size < self.stage_steps:  # else the stage's first steps are gone before its first fit
+            yield f"buffer_size={self.buffer_size}: at least one stage of real data (stage_steps={self.stage_steps})"
+        first = min(self.stage_steps, self.total_steps)  # the first stage: the data of the first model fit
+        if self.multi_step >= first:  # a window of k steps needs k + 1 transitions
+            yield (f"multi_step={self.multi_step}: at most {first - 1}, as the first model fit has the {first} "
+                   f"transitions of the first stage (stage_steps={self.stage_steps})")
 
 
 def train(cfg: SLBOSettings) -> RunResults:
@@ -143,7 +152,7 @@ def train(cfg: SLBOSettings) -> RunResults:
     def policy_phase() -> dict[str, float]:
         """``inner_rounds`` x (model steps, TRPO updates on imagined batches)."""
         timing = {"time/model_fit_s": 0.0, "time/imagination_s": 0.0, "time/policy_update_s": 0.0}
-        kls, returns, model_loss, value_loss = [], [], float("nan"), float("nan")
+        kls, returns, model_loss, value_loss, rejected = [], [], float("nan"), float("nan"), 0
         for _ in range(cfg.inner_rounds):
             if cfg.model_steps:
                 with run.timed("model_fit") as fit_time:
@@ -152,17 +161,23 @@ def train(cfg: SLBOSettings) -> RunResults:
             for _ in range(cfg.trpo_updates):
                 with run.timed("policy_update"):  # the imagined batch included
                     start = time.perf_counter()
-                    batch = source.rollout()
+                    # a rollout the model made non-finite would make the value net NaN for the rest of the run
+                    batch, dropped = drop_nonfinite_rollouts(source.rollout(), phase="SLBO policy phase", model=model)
+                    rejected += dropped
                     timing["time/imagination_s"] += time.perf_counter() - start
                     start = time.perf_counter()
                     with torch.no_grad():
                         loss.value_estimator(batch)  # bootstraps at the horizon (SLBO's timeouts)
                     stats = loss.update_actor(batch)
                     value_loss = float(fit_value(batch))
+                    # a NaN value net makes every later advantage NaN and every TRPO step rejected: stop here instead
+                    check_finite("SLBO TRPO update and value fit", advantage=batch.get("advantage"), actor=actor,
+                                 critic=critic)
                     timing["time/policy_update_s"] += time.perf_counter() - start
                 kls.append(float(stats["kl"]))
                 returns.append(float(batch.get(("next", "reward")).sum(-2).mean()))
-        metrics = {**timing, "model/final_train_loss": model_loss, "train/loss_critic": value_loss}
+        metrics = {**timing, "model/final_train_loss": model_loss, "train/loss_critic": value_loss,
+                   "imagined/rejected_rollouts": rejected}
         if kls:
             metrics.update({"train/kl": sum(kls) / len(kls), "imagined/return": returns[-1]})
         return metrics

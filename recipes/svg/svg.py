@@ -25,12 +25,14 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SoftUpdate
 
 from torchrl_mbrl.envs import RewardFunction
+from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import EnsembleWorldModel, gaussian_actor, value_network
 from torchrl_mbrl.modules.activations import ACTIVATIONS
 from torchrl_mbrl.objectives import DynamicsLoss, SVG1Loss
 from torchrl_mbrl.record import ReplaySettings, Run, RunResults, check_config, exit_on_config_error, setting
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, make_env
+from torchrl_mbrl.trainers import drop_nonfinite
 
 
 @dataclass
@@ -45,6 +47,10 @@ class SVGSettings(ReplaySettings):
     model_lr: float = setting(gt=0)
     max_importance_weight: float = setting(gt=0)
     kl_coeff: float = setting(ge=0)
+
+    def relations(self):
+        yield from super().relations()
+        yield from episode_budget_problems(self.env, self.total_steps)
 
 
 def train(cfg: SVGSettings) -> RunResults:
@@ -99,15 +105,19 @@ def train(cfg: SVGSettings) -> RunResults:
     with run:
         for batch in run.collect(collector):  # collect, with the behaviour policy's log-prob, loc and scale
             run.record(batch)
-            buffer.extend(batch.reshape(-1))  # store
+            transitions, rejected = drop_nonfinite(batch)  # one NaN row would poison the model, value and policy
+            buffer.extend(transitions)  # store
+            metrics = {"data/rejected_transitions": rejected}
             if run.env_steps > cfg.warmup_steps:  # update, utd_ratio steps per env step
                 with run.timed("model_fit"):  # re-whiten the model's inputs and targets on the whole buffer, once per batch
                     stored = buffer[:]
                     model.fit_normalizers(stored["observation"], stored["action"], stored["next", "observation"])
                 start, n_updates = time.perf_counter(), max(1, int(cfg.utd_ratio * batch.numel()))
                 for _ in range(n_updates):
-                    metrics = update()
-                run.log({**metrics, "time/updates_per_s": n_updates / (time.perf_counter() - start)})
+                    metrics.update(update())
+                metrics["time/updates_per_s"] = n_updates / (time.perf_counter() - start)
+                check_finite("SVG updates", actor=actor, value=value, model=model)  # fail here, not at a later action
+            run.log(metrics)
             if cfg.eval_every and run.env_steps % cfg.eval_every == 0:  # the mean action
                 run.evaluate(actor, eval_env, steps=cfg.eval_steps)
             run.end_of_batch(state)  # checkpoint when due

@@ -9,7 +9,8 @@ unclipped (the control cost sees the raw action); ``clip_actions=true`` clips it
     python recipes/trpo/trpo.py env=CartPole seed=0 total_steps=200000
 
 Logs ``train/episode_return`` (and ``train/kl``, ``train/surrogate_improvement``, ``train/loss_critic``,
-``time/updates_per_s``) against env steps; writes ``run_dir/results.json``; checkpoints every
+``time/updates_per_s``, ``data/rejected_transitions``: steps left out of the update because they hold or depend
+on a NaN) against env steps; writes ``run_dir/results.json``; checkpoints every
 ``checkpoint_every`` steps.
 """
 from __future__ import annotations
@@ -24,10 +25,12 @@ from torchrl.collectors import Collector
 from torchrl.envs import ClipTransform, TransformedEnv
 from torchrl.objectives import ValueEstimators
 
+from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import RunningMoments, gaussian_actor, value_network
 from torchrl_mbrl.objectives import TRPOLoss
 from torchrl_mbrl.record import OnPolicySettings, Run, RunResults, check_config, exit_on_config_error, setting
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
+from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, make_env
+from torchrl_mbrl.trainers import drop_nonfinite, estimate_advantages
 
 
 @dataclass
@@ -41,6 +44,10 @@ class TRPOSettings(OnPolicySettings):
     cg_iters: int = setting(ge=1)
     max_backtracks: int = setting(ge=1)
     value_minibatch_size: int | None = setting(ge=1)  # None: full batch
+
+    def relations(self):
+        yield from super().relations()
+        yield from episode_budget_problems(self.env, self.total_steps)
 
 
 def train(cfg: TRPOSettings) -> RunResults:
@@ -67,11 +74,11 @@ def train(cfg: TRPOSettings) -> RunResults:
     optim_critic = torch.optim.Adam(critic.parameters(), lr=cfg.value_lr, betas=(0.5, 0.99), eps=1e-4)  # MBBL's
 
     def update(batch) -> dict[str, torch.Tensor]:
-        if not cfg.bootstrap_truncated:  # MBBL: no value bootstrap at any episode end, time limits included
-            batch.set(("next", "terminated"), batch.get(("next", "done")).clone())
-        with torch.no_grad():
-            loss.value_estimator(batch)
-        flat = batch.reshape(-1)
+        # GAE (MBBL: no value bootstrap at any episode end, time limits included), without the steps that hold or
+        # depend on a NaN: their advantages and value targets would be NaN
+        flat, rejected = estimate_advantages(loss, batch, bootstrap_truncated=cfg.bootstrap_truncated)
+        if not flat.numel():
+            return {"data/rejected_transitions": rejected}
         stats = loss.update_actor(flat)
         for _ in range(cfg.value_epochs):
             for idx in torch.randperm(flat.numel(), device=device).split(cfg.value_minibatch_size or flat.numel()):
@@ -79,8 +86,10 @@ def train(cfg: TRPOSettings) -> RunResults:
                 optim_critic.zero_grad()
                 critic_loss.backward()
                 optim_critic.step()
+        check_finite("TRPO update", actor=actor, critic=critic)  # fail here, not at the next action or checkpoint
         return {"train/kl": stats["kl"], "train/surrogate_improvement": stats["improvement"],
-                "train/step_fraction": stats["step_fraction"], "train/loss_critic": critic_loss}
+                "train/step_fraction": stats["step_fraction"], "train/loss_critic": critic_loss,
+                "data/rejected_transitions": rejected}
 
     collector = Collector(env, run.time_actions(actor), frames_per_batch=run.collector_frames, total_frames=-1, device=device)
     state = {"actor": actor, "critic": critic, "optim_critic": optim_critic, "moments": moments, "env": env}
@@ -92,7 +101,8 @@ def train(cfg: TRPOSettings) -> RunResults:
             start = time.perf_counter()
             with run.timed("policy_update"):
                 metrics = update(batch)  # GAE, one natural-gradient step, value epochs
-                moments.update_from(batch)  # the next batch is whitened with every observation so far
+                # the next batch is whitened with every (finite) observation so far
+                moments.update_from(drop_nonfinite(batch, ["observation", ("next", "observation")])[0])
                 collector.update_policy_weights_()
             run.log({**metrics, "time/updates_per_s": 1.0 / (time.perf_counter() - start)})
             run.end_of_batch(state)  # checkpoint when due

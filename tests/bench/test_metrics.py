@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from torchrl_mbrl.bench import final_performance, learning_curve, mean_std, real_time
+from torchrl_mbrl.bench.metrics import finite_episodes, nonfinite_episodes
 from torchrl_mbrl.record import RunResults
 
 
@@ -47,10 +48,32 @@ def test_the_results_file_and_the_harness_compute_one_metric(total_steps, first)
     assert result.final_performance(300) == final_performance(result, 300)
 
 
-def test_mean_std_over_seeds_ignores_nan_runs():
-    assert mean_std([1.0, 3.0, float("nan")]) == (2.0, 1.0, 2)
-    mean, std, n = mean_std([])
-    assert math.isnan(mean) and math.isnan(std) and n == 0
+def test_mean_std_over_seeds_names_the_seeds_without_a_finite_metric():
+    # the mean is over the finite seeds; the others are counted by position, not dropped unseen
+    assert mean_std([1.0, float("nan"), 3.0, float("inf")]) == (2.0, 1.0, 2, (1, 3))
+    mean, std, n, left_out = mean_std([float("nan")])
+    assert math.isnan(mean) and math.isnan(std) and n == 0 and left_out == (0,)
+    mean, std, n, left_out = mean_std([])
+    assert math.isnan(mean) and math.isnan(std) and n == 0 and left_out == ()
+
+
+def test_non_finite_episodes_are_named_and_left_out_of_the_metric_and_curve():
+    # one faulty env step: episode 3 (ending at step 400) is NaN, and an evaluation episode is inf
+    result = synthetic(1000, 100, [float(i) for i in range(10)], config={"frames_per_batch": 200})
+    result.episode_returns[3] = float("nan")
+    result.episode_returns[7] = None  # strict JSON's null, read back as it is
+    result.eval_steps, result.eval_returns, result.eval_lengths = [500], [float("inf")], [100]
+    assert nonfinite_episodes(result) == [("episode_returns", 3, 400), ("episode_returns", 7, 800),
+                                          ("eval_returns", 0, 500)]
+    finite = finite_episodes(result)
+    assert finite.episode_steps == [100, 200, 300, 500, 600, 700, 900, 1000] and finite.eval_returns == []
+    assert len(result.episode_returns) == 10, "the run itself is left as it is"
+    # the last half (episodes 5..9) without the NaN one: 5, 6, 8, 9
+    assert final_performance(finite) == pytest.approx(7.0)
+    steps, values = learning_curve(result, smoothing=1)
+    assert np.isfinite(values).all() and steps.tolist() == list(range(200, 1001, 200))
+    assert values.tolist() == [0.5, 2.0, 4.5, 6.0, 8.5]  # the 400 and 800 windows hold one finite episode each
+    assert finite_episodes(finite) is finite  # nothing to leave out: the same object
 
 
 def test_learning_curve_is_a_sliding_window_of_five_iterations():

@@ -13,25 +13,26 @@ from torchrl_mbrl.record import RunResults
 
 
 def fake_run(job, final_return: float, *, episode_len: int = 200, seconds_per_action: float = 0.01,
-             phase_seconds: dict[str, float] | None = None) -> None:
-    """A finished run of ``job``: 20 episodes climbing linearly to ``final_return``; without ``phase_seconds``, as
-    results files were written before the phases were timed."""
+             phase_seconds: dict[str, float] | None = None, config: dict | None = None, run_dir=None) -> None:
+    """A finished run of ``job`` (in ``run_dir``, default the job's): 20 episodes climbing linearly to
+    ``final_return``; without ``phase_seconds``, as results files were written before the phases were timed."""
+    run_dir = run_dir or job.run_dir
     n = job.total_steps // episode_len
     returns = np.linspace(final_return - 100, final_return, n).tolist()
-    result = RunResults(job.algo, job.env, job.seed, config={"frames_per_batch": 1000}, total_steps=job.total_steps,
+    result = RunResults(job.algo, job.env, job.seed, config=config or {"frames_per_batch": 1000}, total_steps=job.total_steps,
                         env_steps=job.total_steps, episode_steps=[episode_len * (i + 1) for i in range(n)],
                         episode_returns=returns, episode_lengths=[episode_len] * n, wall_clock_s=360.0 * (job.seed + 1),
                         status="finished", metrics={"action_selection_s": seconds_per_action})
-    result.save(f"{job.run_dir}/results.json")
+    result.save(f"{run_dir}/results.json")
     if phase_seconds is None:  # an older results file: no field at all
-        data = json.loads(open(f"{job.run_dir}/results.json").read())
+        data = json.loads(open(f"{run_dir}/results.json").read())
         del data["phase_seconds"]
-        with open(f"{job.run_dir}/results.json", "w") as f:
+        with open(f"{run_dir}/results.json", "w") as f:
             json.dump(data, f)
     else:
         result.phase_seconds = phase_seconds
-        result.save(f"{job.run_dir}/results.json")
-    with open(f"{job.run_dir}/job.json", "w") as f:
+        result.save(f"{run_dir}/results.json")
+    with open(f"{run_dir}/job.json", "w") as f:
         json.dump({"job": job.to_dict(), "status": "finished", "attempts": 1}, f)
 
 
@@ -158,3 +159,95 @@ def test_paper_data_is_the_papers_table():
     assert paper["wall_clock_hours"]["pets_cem"]["HalfCheetah"] == 15.3 and paper["real_time"]["rs"] is False
     assert paper["noise"]["td3"]["HalfCheetah"]["action_noise=0.03"] == [3941.8, 61.3]
     assert paper["termination"]["pets_cem"]["Walker2D"]["C"] == [290.6, 113.4]
+
+
+def test_seeds_with_non_finite_episodes_are_counted_and_named(tmp_path):
+    config = load_sweep_config([f"out={tmp_path}", "name=n", "algos=[me_trpo]", "envs=[Pendulum]", "seeds=3",
+                                "total_steps=4000"])
+    jobs = expand_grid(config)
+    for job in jobs:
+        fake_run(job, 100.0 + 10 * job.seed)
+    # seed 1: one NaN reward made episodes 17 and 18 NaN (as Run.record's carry did); seed 2: no finite episode
+    # at all, in the strict-JSON form (null), the way a results file holds them
+    faulty = RunResults.load(f"{jobs[1].run_dir}/results.json")
+    faulty.episode_returns[17:19] = [float("nan"), float("nan")]
+    faulty.save(f"{jobs[1].run_dir}/results.json")
+    data = json.loads(open(f"{jobs[2].run_dir}/results.json").read())
+    data["episode_returns"] = [None] * len(data["episode_returns"])
+    with open(f"{jobs[2].run_dir}/results.json", "w") as f:
+        json.dump(data, f)
+
+    out = write_report(tmp_path / "n")
+    row = read_csv(out / "table1.csv")[0]
+    assert (row["seeds"], row["seeds_nonfinite"], row["seeds_without_metric"]) == ("3", "2", "1")
+    # seed 1's metric: its finite episodes of the last 2000 steps (10 of them, 2 NaN)
+    seed1 = np.linspace(10.0, 110.0, 20)[10:]
+    ours = [last_window_mean(100.0), float(np.delete(seed1, [7, 8]).mean())]
+    assert float(row["mean"]) == pytest.approx(np.mean(ours)) and float(row["std"]) == pytest.approx(np.std(ours))
+    cell = f"{np.mean(ours):.1f} ± {np.std(ours):.1f} [2 of 3 seeds with non-finite episodes; 1 of 3 seeds without a metric]"
+    assert cell in (out / "table1.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "Runs with non-finite episodes (2;" in report
+    assert ("- `me_trpo/Pendulum/base/seed1` (ME-TRPO Pendulum base, seed 1, finished): episode_returns[17..18] "
+            f"(ending at env steps 3,600..3,800); metric {ours[1]:.1f}, over its finite episodes (18 of its 20 training "
+            "episodes)") in report
+    assert ("- `me_trpo/Pendulum/base/seed2` (ME-TRPO Pendulum base, seed 2, finished): episode_returns[0..19] (ending "
+            "at env steps 200..4,000); none of its 20 training episodes is finite: no metric") in report
+    assert "seed0`" not in report.split("Runs with non-finite episodes")[1], "a clean run named"
+    curve = read_csv(out / "curves" / "me_trpo" / "Pendulum" / "base.csv")
+    assert {r["seed"] for r in curve} == {"0", "1"} and all(np.isfinite(float(r["return"])) for r in curve)
+
+
+def test_stale_runs_are_left_out_and_named_and_mixed_rows_flagged(tmp_path):
+    config = load_sweep_config([f"out={tmp_path}", "name=st", "algos=[svg]", "envs=[Pendulum,CartPole]", "seeds=2",
+                                "total_steps=4000", "overrides.svg.batch_size=64"])
+    jobs = expand_grid(config)
+    for job in jobs:
+        job.config = {"env": job.env, "seed": job.seed, "batch_size": 64, "run_dir": job.run_dir}
+    (tmp_path / "st").mkdir()
+    (tmp_path / "st" / "grid.json").write_text(json.dumps([job.to_dict() for job in jobs]))  # the sweep's last run
+    recorded = {"Pendulum": [32, 64], "CartPole": [64, 64]}  # Pendulum seed 0 ran before the edit
+    for job in jobs:
+        fake_run(job, 100.0 + 100 * job.seed, config={"batch_size": recorded[job.env][job.seed], "frames_per_batch": 1000})
+    # one bench run moved aside earlier, with its stale.json
+    aside = tmp_path / "st" / "svg" / "CartPole" / "base" / "seed1.stale-1"
+    fake_run(jobs[3], 999.0, config={"batch_size": 16}, run_dir=aside)
+    (aside / "stale.json").write_text(json.dumps({"differs": {"batch_size": {"recorded": 16, "asked": 64}}}))
+    # loose runs of another folder, whose settings differ within one row: averaged, but said so
+    for seed, horizon in ((0, 10), (1, 20)):
+        result = RunResults("pets_cem", "CartPole", seed, config={"horizon": horizon, "seed": seed, "run_dir": "x"},
+                            total_steps=1000, env_steps=1000, episode_steps=[1000], episode_returns=[50.0],
+                            episode_lengths=[1000], status="finished")
+        result.save(tmp_path / "st" / "loose" / f"seed{seed}" / "results.json")
+
+    out = write_report(tmp_path / "st", curves=False)
+    rows = {(r["algorithm"], r["env"]): r for r in read_csv(out / "table1.csv")}
+    pendulum, cartpole = rows[("svg", "Pendulum")], rows[("svg", "CartPole")]
+    assert pendulum["seeds"] == "1" and float(pendulum["mean"]) == pytest.approx(last_window_mean(200.0))
+    assert cartpole["seeds"] == "2" and float(cartpole["mean"]) < 999, "the moved-aside run was averaged in"
+    assert rows[("pets_cem", "CartPole")]["mixed_settings"] == "horizon"
+    report = (out / "report.md").read_text()
+    assert "Runs: 7 (5 finished, 2 stale)." in report
+    assert ("- `svg/Pendulum/base/seed0` (`bench run` moves it aside and runs it again): batch_size (32 recorded, 64 in "
+            "the sweep)") in report
+    assert ("- `svg/CartPole/base/seed1.stale-1` (moved aside by `bench run`; `svg/CartPole/base/seed1` holds the run "
+            "at the sweep's settings): batch_size (16 recorded, 64 in the sweep)") in report
+    assert "- PETS-CEM CartPole base: horizon 10 (`loose/seed0`), 20 (`loose/seed1`)" in report
+    assert "differing between the runs of one row (see below): horizon" in report
+    assert "[mixed settings: horizon]" in (out / "table1.md").read_text()
+
+
+def test_what_the_results_file_flagged_non_finite_is_named_too(tmp_path, monkeypatch):
+    config = load_sweep_config([f"out={tmp_path}", "name=f", "algos=[sac]", "envs=[Pendulum]", "total_steps=4000"])
+    fake_run(expand_grid(config)[0], 100.0)
+    load = RunResults.load
+
+    def flagged(path):  # as a results file that wrote a non-finite value as null lists it
+        result = load(path)
+        result.nonfinite = ["metrics.action_selection_s"]
+        return result
+
+    monkeypatch.setattr(RunResults, "load", staticmethod(flagged))
+    report = (write_report(tmp_path / "f", curves=False) / "report.md").read_text()
+    assert ("- `sac/Pendulum/base/seed0` (SAC Pendulum base, seed 0, finished): non-finite when saved: "
+            f"metrics.action_selection_s; metric {last_window_mean(100.0):.1f}") in report

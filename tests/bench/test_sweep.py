@@ -2,6 +2,7 @@
 recording failures, and the Ray and submitit launchers."""
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -216,3 +217,46 @@ def test_the_command_line_reports_user_errors_in_one_line(capsys):
     assert err.startswith("error: unknown algorithm 'foo'; valid") and "Traceback" not in err and err.count("\n") == 1
     assert main(["status", "config=/nonexistent/sweep.yaml"]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_an_edited_sweep_moves_stale_runs_aside_and_reruns_them(tmp_path, capsys):
+    from torchrl_mbrl.bench import write_report
+    from torchrl_mbrl.bench.__main__ import main
+
+    run_sweep(tiny_sweep(tmp_path, "seeds=1"))
+    sweep_dir = tmp_path / "tiny"
+    seed0 = sweep_dir / "gt_rs" / "Pendulum" / "base" / "seed0"
+    before = RunResults.load(seed0 / "results.json")
+    assert before.config["horizon"] == 5
+    # the sweep file edited: another horizon, and one more seed
+    edited = [f"out={tmp_path}", "name=tiny", *TINY[:3], "seeds=2",
+              "overrides.gt_rs={population: 20, horizon: 4, frames_per_batch: 200, checkpoint_every: 200}"]
+    assert main(["status", *edited]) == 0
+    printed = capsys.readouterr().out
+    assert "stale  gt_rs/Pendulum/base/seed0  recorded horizon (5 recorded, 4 now)" in printed
+    assert "pending  gt_rs/Pendulum/base/seed1" in printed
+
+    summary = run_sweep(load_sweep_config(edited))
+    assert list(summary.stale) == ["gt_rs/Pendulum/base/seed0"] and not summary.skipped
+    assert sorted(summary.finished) == ["gt_rs/Pendulum/base/seed0", "gt_rs/Pendulum/base/seed1"], summary.failed
+    assert "STALE gt_rs/Pendulum/base/seed0: recorded horizon (5 recorded, 4 now); the old run is in" in str(summary)
+    # the old run kept whole, beside its re-run at the sweep's settings
+    aside = seed0.with_name("seed0.stale-1")
+    kept = RunResults.load(aside / "results.json")
+    assert kept.config["horizon"] == 5 and kept.episode_returns == before.episode_returns
+    assert (aside / "checkpoint.pt").exists() and (aside / "job.json").exists()
+    assert json.loads((aside / "stale.json").read_text())["differs"] == {"horizon": {"recorded": 5, "asked": 4}}
+    results = results_of(sweep_dir)
+    assert {k: r.config["horizon"] for k, r in results.items()} == {
+        "gt_rs/Pendulum/base/seed0": 4, "gt_rs/Pendulum/base/seed0.stale-1": 5, "gt_rs/Pendulum/base/seed1": 4}
+    record = json.loads((seed0 / "job.json").read_text())
+    assert record["attempts"] == 1 and record["replaced"]["moved_to"] == str(aside)
+    assert run_sweep(load_sweep_config(edited)).skipped == ["gt_rs/Pendulum/base/seed0", "gt_rs/Pendulum/base/seed1"]
+
+    report = (write_report(sweep_dir, curves=False) / "report.md").read_text()
+    assert "Stale runs (left out of the tables" in report
+    assert ("- `gt_rs/Pendulum/base/seed0.stale-1` (moved aside by `bench run`; `gt_rs/Pendulum/base/seed0` holds the "
+            "run at the sweep's settings): horizon (5 recorded, 4 in the sweep)") in report
+    with open(sweep_dir / "report" / "table1.csv") as f:
+        rows = {r["algorithm"]: r for r in csv.DictReader(f)}
+    assert rows["gt_rs"]["seeds"] == "2" and rows["gt_rs"]["mixed_settings"] == "", "the stale run was averaged in"

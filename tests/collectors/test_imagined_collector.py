@@ -12,6 +12,9 @@ from torchrl.objectives import ValueEstimators
 from torchrl.objectives.value import GAE
 
 from torchrl_mbrl.collectors import BufferStartSampler, ImaginedCollector, InitialStateSampler
+from torchrl_mbrl.collectors.imagined import drop_nonfinite_rollouts
+from torchrl_mbrl.envs import ImaginedEnv
+from torchrl_mbrl.finite import NonFiniteError
 from torchrl_mbrl.modules import EnsembleWorldModel, LinearFeatureBaseline, gaussian_actor, value_network
 from torchrl_mbrl.objectives import TRPOLoss
 from torchrl_mbrl.suite import env_spec, ground_truth_dynamics, imagined_env, make_env
@@ -163,6 +166,54 @@ def test_gae_and_trpo_consume_the_batches_unchanged():
     baseline.fit(out)
     refit = GAE(gamma=0.99, lmbda=0.95, value_network=baseline)(batch.clone())
     assert (refit["state_value"] != 0).any() and torch.isfinite(refit["advantage"]).all()
+
+
+def _nan_in_row_at_call(row: int, call: int):
+    """``ImaginedEnv._predict`` whose ``call``-th call (1-based) predicts a NaN in entry 0 of row ``row``."""
+    predict, calls = ImaginedEnv._predict, []
+
+    def faulty(self, obs, action, members, generator):
+        next_obs, reward = predict(self, obs, action, members, generator)
+        calls.append(1)
+        if len(calls) == call:
+            next_obs = next_obs.clone()
+            next_obs[row, 0] = float("nan")
+        return next_obs, reward
+
+    return faulty
+
+
+def test_a_rollout_with_a_nan_step_is_dropped_whole(monkeypatch):
+    clean = _source(n=6, horizon=9).rollout()
+    monkeypatch.setattr(ImaginedEnv, "_predict", _nan_in_row_at_call(row=4, call=3))
+    batch = _source(n=6, horizon=9).rollout()
+    # the NaN carries on along its row (the next steps start from it), and only there
+    assert batch["next", "observation"][4, 2:].isnan().any(-1).all() and batch["next", "reward"][4, 3:].isnan().all()
+    assert torch.isfinite(batch["next", "observation"][[0, 1, 2, 3, 5]]).all()
+    kept, dropped = drop_nonfinite_rollouts(batch, phase="test")
+    assert dropped == 1 and kept.batch_size == (5, 9)
+    assert torch.equal(kept["observation"], clean["observation"][[0, 1, 2, 3, 5]])  # the other rows as they were
+    # in 3 groups of 2 (tasks), every group keeps as many rows as the group that lost one: its first finite ones
+    kept, dropped = drop_nonfinite_rollouts(batch, phase="test", groups=3)
+    assert dropped == 3 and torch.equal(kept["observation"], clean["observation"][[0, 2, 5]])
+    assert drop_nonfinite_rollouts(clean, phase="test")[0] is clean  # nothing to drop: the same batch
+
+
+def test_an_all_nonfinite_batch_is_refused_naming_the_phase_and_the_model():
+    model = _ensemble()
+    batch = _source(model, n=4, horizon=3).rollout()
+    batch["next", "reward"][:2, 1] = float("inf")
+    with pytest.raises(NonFiniteError, match=r"^my phase: all 2 imagined rollouts of task 0 \(of 2\) hold a NaN or inf "
+                                             r"\(in observation, action, next.observation, next.reward\): the model "
+                                             r"\(EnsembleWorldModel\) predicts non-finite values$"):
+        drop_nonfinite_rollouts(batch, phase="my phase", model=model, groups=2, group_name="task")
+    batch["next", "reward"][:] = float("nan")
+    with torch.no_grad():
+        next(model.parameters()).fill_(float("nan"))
+    with pytest.raises(NonFiniteError, match=r"my phase: all 4 imagined rollouts .* its weights are non-finite"):
+        drop_nonfinite_rollouts(batch, phase="my phase", model=model)
+    with pytest.raises(ValueError, match="groups=3 must divide the 4 rollouts"):
+        drop_nonfinite_rollouts(batch, phase="my phase", groups=3)
 
 
 def test_the_source_is_reproducible_and_resumes_its_stream():

@@ -7,6 +7,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_mbrl.finite import NonFiniteError
 from torchrl_mbrl.modules import LinearFeatureBaseline, OrnsteinUhlenbeckNoise, gaussian_actor, reset_log_std
 
 
@@ -61,6 +62,25 @@ def test_the_baseline_regularises_more_when_the_solve_is_not_finite(monkeypatch)
     assert added == pytest.approx([9e-5, 99e-5], rel=1e-3)
     with pytest.raises(ValueError, match="observations"):
         baseline(TensorDict(observation=torch.zeros(2, 4), step_count=torch.zeros(2, 1), batch_size=[2]))
+
+
+def test_the_baseline_refuses_nonfinite_rows_before_the_solver_sees_them(monkeypatch):
+    solves = []
+    monkeypatch.setattr(torch.linalg, "lstsq", lambda *args: solves.append(args))  # MKL asserts on NaN: never called
+    baseline = LinearFeatureBaseline(3)
+    td = _paths()
+    td["observation"][2, 5, 1] = float("nan")  # one imagined step
+    with pytest.raises(NonFiniteError, match=r"^LinearFeatureBaseline fit: 1 of 240 rows hold a NaN or inf .* drop the "
+                                             r"non-finite rollouts before the fit$"):
+        baseline.fit(td)
+    td = _paths()
+    td["value_target"][0, :3] = float("inf")
+    with pytest.raises(NonFiniteError, match="3 of 240 rows"):
+        baseline.fit(td)
+    phi = baseline.features(td["observation"], td["step_count"]).reshape(2, -1, 10)  # per task, as MB-MPO solves
+    with pytest.raises(NonFiniteError, match="3 of 240 rows"):
+        LinearFeatureBaseline.solve(phi, td["value_target"].reshape(2, -1, 1))
+    assert solves == [] and torch.equal(baseline.coefficients, torch.zeros(10))  # the coefficients stay
 
 
 def test_ou_noise_persists_across_episodes_unless_reset_on_init():

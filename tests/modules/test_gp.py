@@ -142,3 +142,52 @@ def test_the_world_model_pads_its_first_inducing_inputs_then_warm_starts():
     torch.testing.assert_close(out["next", "observation"], data["next", "observation"][:5], rtol=0, atol=0.02)
     with pytest.raises(ValueError, match=r"expected observation \(\.\.\., 2\) and action \(\.\.\., 1\)"):
         model.predict(torch.zeros(3, 3), torch.zeros(3, 1))
+
+
+def _pendulum_transitions(n=200, seed=0) -> TensorDict:
+    """``n`` transitions of Pendulum's true dynamics from random states and actions (reliability probe 33's data)."""
+    from torchrl_mbrl.suite import ground_truth_dynamics
+
+    g = torch.Generator().manual_seed(seed)
+    angle, speed = 6 * torch.rand(n, generator=g) - 3, 4 * torch.rand(n, generator=g) - 2
+    obs = torch.stack([angle.cos(), angle.sin(), speed], -1).to(F64)
+    act = (2 * torch.rand(n, 1, generator=g) - 1).to(F64)
+    data = TensorDict(observation=obs, action=act, batch_size=[n])
+    data["next", "observation"] = ground_truth_dynamics("Pendulum").predict(obs, act).to(F64)
+    return data
+
+
+@pytest.mark.parametrize("key, value", [(("next", "observation"), float("nan")), ("observation", float("inf")),
+                                        ("action", float("-inf"))])
+def test_the_world_model_leaves_out_a_non_finite_transition(key, value, caplog):
+    data = _pendulum_transitions()
+    clean = SparseGPWorldModel(3, 1, num_inducing=20, curb=True)
+    clean.fit(data.clone()[torch.arange(200) != 57], iterations=30, generator=torch.Generator().manual_seed(0))
+    data[key][57, 0] = value
+    model = SparseGPWorldModel(3, 1, num_inducing=20, curb=True)
+    model.fit(data, iterations=30, generator=torch.Generator().manual_seed(0))
+    prediction = model(data[:5].clone())["next", "observation"]
+    assert torch.isfinite(prediction).all()
+    assert model.dropped_rows == 1 and "dropped 1 of 200 transitions holding NaN or inf (rows 57)" in caplog.text
+    # the same fit as without the row
+    torch.testing.assert_close(prediction, clean(data[:5].clone())["next", "observation"])
+
+
+def test_the_gp_refuses_non_finite_rows_naming_them():
+    x, y = _data()
+    y[3, 1], x[10, 0] = float("nan"), float("inf")
+    with pytest.raises(ValueError, match=r"2 of 120 rows hold NaN or inf \(rows 3, 10\)"):
+        SparseGP(3, 2, num_inducing=10).fit(x, y, iterations=5)
+
+
+def test_a_kernel_matrix_without_jitter_fails_naming_jitter():
+    # duplicate inducing inputs make K(Z, Z) singular: only the jitter keeps it factorable
+    x, y = _data(n=40)
+    gp = SparseGP(3, 2, num_inducing=10, jitter=0.0)
+    gp.initialize(x, y, generator=torch.Generator().manual_seed(0))
+    gp.set_inducing(torch.cat([x[:5], x[:5]]))
+    with pytest.raises(torch.linalg.LinAlgError, match=r"K\(Z, Z\).*not positive definite.*jitter=0 is too small"):
+        gp.fit(x, y, iterations=5, initialize=False)
+    gp.jitter = 1e-6
+    gp.fit(x, y, iterations=5, initialize=False)  # the same inducing inputs with the default jitter
+    assert torch.isfinite(gp.predict(x[:3])[0]).all()

@@ -192,3 +192,85 @@ def test_the_initial_lqr_controller_holds_the_initial_state_on_its_guessed_model
     with pytest.raises(ValueError, match="at least 2"):
         init_lqr_controller(torch.zeros(3, dtype=DT), 2, T)
     assert math.isfinite(float(ctrl.K.abs().max()))
+
+
+def _pendulum_samples(n=4, horizon=50, seed=0):
+    """``n`` Pendulum trajectories of random actions (reliability probe 34's data)."""
+    from torchrl_mbrl.suite import ground_truth_dynamics
+
+    g = torch.Generator().manual_seed(seed)
+    model = ground_truth_dynamics("Pendulum")
+    angle = 6 * torch.rand(n, generator=g, dtype=DT) - 3
+    x = torch.stack([angle.cos(), angle.sin(), torch.zeros(n, dtype=DT)], -1)
+    U = 2 * torch.rand(n, horizon, 1, generator=g, dtype=DT) - 1
+    states = [x]
+    for t in range(horizon - 1):
+        states.append(model.predict(states[-1], U[:, t]).to(DT))
+    return torch.stack(states, 1), U
+
+
+@pytest.mark.parametrize("which, value", [("X", float("nan")), ("U", float("inf"))])
+def test_the_dynamics_prior_refuses_a_non_finite_sample_naming_it(which, value):
+    X, U = _pendulum_samples()
+    (X if which == "X" else U)[2, 17, 0] = value
+    prior = DynamicsPrior(min_samples_per_cluster=20, generator=torch.Generator().manual_seed(0))
+    message = rf"DynamicsPrior.update: 1 of 4 samples hold NaN or inf \(samples 2; first {which}\[2, 17, 0\] = {value}\)"
+    with pytest.raises(ValueError, match=message):
+        prior.update(X, U)
+    assert prior.X is None  # the window is left as it was
+    with pytest.raises(ValueError, match=r"DynamicsPrior.fit: 1 of 4 samples"):
+        prior.fit(X, U)
+    with pytest.raises(ValueError, match=r"GaussianMixture.fit: 1 of 200 samples"):
+        GaussianMixture().fit(torch.cat([X, U], -1).flatten(0, 1), 2)
+
+
+def test_the_policy_prior_refuses_a_non_finite_policy_mean():
+    X, U = _pendulum_samples()
+    U[1, 3, 0] = float("nan")
+    with pytest.raises(ValueError, match=r"PolicyPrior.fit: 1 of 4 samples hold NaN or inf \(samples 1; first policy_mean"):
+        PolicyPrior(min_samples_per_cluster=20).fit(X, U, torch.eye(1, dtype=DT))
+
+
+def test_a_degenerate_fit_names_what_to_change():
+    X, U = _pendulum_samples()
+    gmm = GaussianMixture(regularization=0.0, generator=torch.Generator().manual_seed(0))
+    points = torch.cat([X, X], -1).flatten(0, 1)  # a repeated coordinate: every covariance is singular
+    with pytest.raises(torch.linalg.LinAlgError, match=r"cluster covariance is not positive definite at .*regularization \(now 0\)"):
+        gmm.fit(points, 2)
+    held = torch.zeros_like(U)  # an action that never varies: no regression on it without a regularization
+    steps = torch.cat([X[:, :-1], held[:, :-1], X[:, 1:]], -1).transpose(0, 1)
+    with pytest.raises(torch.linalg.LinAlgError, match="the inputs' covariance is singular at 0, 1, 2, .*add a regularization"):
+        fit_conditional_gaussian(steps, NIWPrior.none(steps), 4)
+    bad = LinearGaussianController(torch.zeros(3, 1, 2, dtype=DT), torch.zeros(3, 1, dtype=DT),
+                                   torch.tensor([1.0, -1.0, 1.0], dtype=DT).reshape(3, 1, 1))
+    with pytest.raises(torch.linalg.LinAlgError, match=r"action covariance \(by time step\) is not positive definite at 1"):
+        bad.chol
+
+
+def test_the_prior_is_the_mixtures_moments_without_a_per_cluster_outer_product():
+    # the mixture's covariance sum_k w_k (sigma_k + mu_k (mu_k - mu)') for each step's points, and no
+    # intermediate of (steps, clusters, D, D): 94 GB at Humanoid-ET's sizes (reliability probe: GPS on Humanoid-ET)
+    g = torch.Generator().manual_seed(0)
+    gmm = GaussianMixture(generator=g).fit(torch.randn(400, 30, generator=g, dtype=DT) * torch.arange(1, 31, dtype=DT), 4)
+    points = torch.randn(6, 8, 30, generator=g, dtype=DT) + torch.arange(6, dtype=DT)[:, None, None]
+
+    class Largest(torch.overrides.TorchFunctionMode):
+        numel = 0
+
+        def __torch_function__(self, func, types, args=(), kwargs=None):
+            out = func(*args, **(kwargs or {}))
+            if torch.is_tensor(out):
+                Largest.numel = max(Largest.numel, out.numel())
+            return out
+
+    with Largest():
+        prior = gmm.prior(points)
+    steps, n, d = points.shape
+    assert Largest.numel < steps * gmm.num_clusters * d * d  # at most (steps, N, K) and (K, D, steps * N)
+    log_obs = gmm._log_densities(points)
+    weights = (log_obs - torch.logsumexp(log_obs, -1, keepdim=True)).exp().mean(-2)  # (steps, K)
+    mu = weights @ gmm.mu
+    spread = gmm.mu.unsqueeze(-1) * (gmm.mu - mu.unsqueeze(-2)).unsqueeze(-2)
+    expected = ((gmm.sigma + spread) * weights[..., None, None]).sum(-3)
+    torch.testing.assert_close(prior.mu0, mu)
+    torch.testing.assert_close(prior.phi, expected)

@@ -158,3 +158,12 @@ def test_the_expected_return_is_differentiable_in_the_controller(coupled):
                 float((up - down) / (2 * eps)), rel=1e-4, abs=1e-8)
     with pytest.raises(ValueError, match=r"expected observation_mean \(2,\)"):
         loss(TensorDict(observation_mean=torch.zeros(3, dtype=F64), observation_cov=torch.eye(3, dtype=F64)))
+
+
+def test_a_covariance_that_cannot_be_factorised_says_why():
+    singular = torch.diag(torch.tensor([1.0, 0.0], dtype=F64))
+    assert torch.isfinite(psd_cholesky(singular)).all()  # a jitter fixes a singular covariance
+    with pytest.raises(torch.linalg.LinAlgError, match="not positive semi-definite .smallest eigenvalue -1"):
+        psd_cholesky(torch.diag(torch.tensor([1.0, -1.0], dtype=F64)))
+    with pytest.raises(torch.linalg.LinAlgError, match="holds NaN or inf"):
+        psd_cholesky(torch.tensor([[1.0, float("nan")], [float("nan"), 1.0]], dtype=F64))

@@ -262,3 +262,76 @@ def test_ilqg_balances_inverted_pendulum_with_finite_differences():
     returns = _episode_returns("InvertedPendulum", [0, 1, 2], 100, horizon=10, iterations=5, num_trajectories=5,
                                steps_per_pass=10, linearization="fd")
     assert min(returns) > -1.0, returns
+
+
+class HoledModel:
+    """Pendulum's true dynamics, NaN where ``hole(action, call)`` says (the fault of reliability probes 29-32);
+    multiplying by NaN keeps the autograd graph, as a NaN from a network would."""
+
+    differentiable = True
+
+    def __init__(self, hole):
+        self.truth, self.hole, self.calls = ground_truth_dynamics("Pendulum"), hole, 0
+
+    def predict(self, obs, act):
+        self.calls += 1
+        nxt = self.truth.predict(obs, act)
+        mask = self.hole(act, self.calls).expand_as(nxt)
+        return torch.where(mask, nxt * float("nan"), nxt)
+
+
+def _nan_planner(hole, **kwargs):
+    spec = make_env("Pendulum").action_spec
+    return ILQRPlanner(HoledModel(hole), RewardFunction(env_spec("Pendulum")), spec, horizon=10, iterations=3,
+                       num_trajectories=5, linearization="autograd", seed=0, **kwargs)
+
+
+def _start_states(n=4):
+    angle = torch.linspace(-3.0, 3.0, n, dtype=F64)
+    return torch.stack([angle.cos(), angle.sin(), torch.zeros(n, dtype=F64)], -1)
+
+
+def test_a_model_nan_everywhere_is_refused_not_planned():
+    planner = _nan_planner(lambda act, call: torch.ones_like(act[..., :1], dtype=torch.bool))
+    with pytest.warns(RuntimeWarning, match="non-finite"), pytest.raises(ValueError, match=r"all 5 candidate costs are non-finite .* 4 of 4 start states: the model \(HoledModel\)"):
+        planner.plan(_start_states())
+
+
+def test_a_hole_in_the_model_is_avoided_and_counted():
+    # NaN for actions > 0.5: most 10-step candidates cross it somewhere; none may act into it
+    planner = _nan_planner(lambda act, call: act[..., :1] > 0.5)
+    with pytest.warns(RuntimeWarning, match="candidate costs are non-finite"):
+        plan = planner.plan(_start_states(16))
+    assert torch.isfinite(plan[:, 0]).all() and (plan[:, 0] <= 0.5).all()
+    assert 0 < planner.nonfinite_candidates <= planner.evaluated_candidates == 80
+
+
+def test_one_transient_nan_does_not_poison_later_plans():
+    # the model's first call (the nominal rollouts' first step) is NaN, every later call healthy
+    planner = _nan_planner(lambda act, call: torch.full_like(act[..., :1], call == 1, dtype=torch.bool))
+    obs = _start_states()
+    with pytest.warns(RuntimeWarning), pytest.raises(ValueError, match="all 5 candidate costs are non-finite"):
+        planner.plan(obs)
+    for _ in range(3):  # the NaN warm start is redrawn, not shifted on
+        plan = planner.plan(obs)
+        assert torch.isfinite(plan).all()
+        assert torch.isfinite(planner.get_extra_state()["actions"]).all()
+    assert planner.nonfinite_candidates == 20  # the healthy plans added none
+
+
+def test_candidates_broken_by_a_transient_hole_are_redrawn():
+    # one call with a hole for actions > 0.5 leaves some candidates NaN; the next (healthy) plan redraws them
+    planner = _nan_planner(lambda act, call: (act[..., :1] > 0.5) & (call == 1))
+    obs = _start_states()
+    with pytest.warns(RuntimeWarning):
+        planner.plan(obs)
+    assert not torch.isfinite(planner.get_extra_state()["actions"]).all()  # the fault took hold
+    planner.plan(obs)
+    assert torch.isfinite(planner.get_extra_state()["actions"]).all()
+    # a NaN warm start restored from a checkpoint is redrawn the same way
+    state = planner.get_extra_state()
+    state["actions"][0, 0, 3] = float("nan")
+    state["mu"][1, 2] = float("inf")
+    planner.set_extra_state(state)
+    planner.plan(obs)
+    assert torch.isfinite(planner.get_extra_state()["actions"]).all() and torch.isfinite(planner.get_extra_state()["mu"]).all()

@@ -4,7 +4,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
+from torchrl.envs import Transform, TransformedEnv
 
 from torchrl_mbrl.bench.config import find_recipes
 from torchrl_mbrl.record import Run
@@ -57,3 +59,36 @@ def die_after():
     return patch
 
 
+
+
+class NaNRewardAt(Transform):
+    """The reward of the ``step``-th env step (1-based) is NaN, once: a simulator fault in the real data."""
+
+    def __init__(self, step: int):
+        super().__init__()
+        self.step, self.steps = step, 0
+
+    def _step(self, tensordict, next_tensordict):
+        self.steps += 1
+        if self.steps == self.step:
+            next_tensordict.set("reward", torch.full_like(next_tensordict.get("reward"), float("nan")))
+        return next_tensordict
+
+
+@pytest.fixture
+def nan_reward_at():
+    """``nan_reward_at(monkeypatch, algo, step)``: the first env ``algo``'s recipe builds (its training env) returns
+    a NaN reward at env step ``step``, once."""
+
+    def patch(monkeypatch, algo: str, step: int) -> None:
+        module, made = load_recipe(algo), []
+        make_env = module.make_env
+
+        def training_env_with_a_nan_reward(*args, **kwargs):
+            env = make_env(*args, **kwargs)
+            made.append(env)
+            return TransformedEnv(env, NaNRewardAt(step)) if len(made) == 1 else env
+
+        monkeypatch.setattr(module, "make_env", training_env_with_a_nan_reward)
+
+    return patch

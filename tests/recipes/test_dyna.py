@@ -1,4 +1,5 @@
-"""The Dyna recipes (ME-TRPO, SLBO): smoke runs, the original's loop structure, exact resume, and learning."""
+"""The Dyna recipes (ME-TRPO, SLBO, MB-MPO): smoke runs, the original's loop structure, exact resume and extension,
+non-finite imagination dropped or refused, and learning."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,6 +8,8 @@ import torch
 
 from torchrl_mbrl.bench.config import find_recipes
 from torchrl_mbrl.collectors import ImaginedCollector
+from torchrl_mbrl.envs import ImaginedEnv
+from torchrl_mbrl.finite import NonFiniteError, nonfinite_tensors
 from torchrl_mbrl.record import RunResults
 from torchrl_mbrl.trainers import DynamicsTrainer
 
@@ -20,6 +23,8 @@ TINY = {
 }
 # (total steps, the step at which the killed run dies): each after a checkpoint, so the resume starts mid-run
 RESUME = {"me_trpo": (800, 600), "slbo": (800, 600), "mb_mpo": (1000, 1000)}
+# (the first budget, the extended one): each first budget ends on a real batch, as a finished run does
+EXTEND = {"me_trpo": (400, 600), "slbo": (400, 600), "mb_mpo": (600, 1000)}
 
 
 @pytest.mark.parametrize("algo", sorted(TINY))
@@ -82,6 +87,116 @@ def test_resume_continues_exactly(run_recipe, tmp_path, monkeypatch, die_after, 
     for name in ("actor", "model"):
         assert all(torch.equal(a[name][k], b[name][k]) for k in a[name]), name
     assert RunResults.load(tmp_path / "killed" / "results.json").status == "finished"
+
+
+def _scalars(run_dir, name: str) -> list[tuple[int, float]]:
+    lines = (run_dir / "logs" / "scalars" / f"{name}.csv").read_text().splitlines()
+    return [(int(float(step)), float(value)) for step, value in (line.split(",") for line in lines)]
+
+
+def _nan_predictions(monkeypatch, at_call: int | None):
+    """``ImaginedEnv._predict`` predicts a NaN in entry 0 of row 0 at its ``at_call``-th call (1-based), once;
+    ``None``: every prediction is NaN (a broken model)."""
+    predict, calls = ImaginedEnv._predict, []
+
+    def faulty(self, obs, action, members, generator):
+        next_obs, reward = predict(self, obs, action, members, generator)
+        calls.append(1)
+        if at_call is None:
+            return next_obs * float("nan"), reward
+        if len(calls) == at_call:
+            next_obs = next_obs.clone()
+            next_obs[0, 0] = float("nan")
+        return next_obs, reward
+
+    monkeypatch.setattr(ImaginedEnv, "_predict", faulty)
+    return calls
+
+
+# the call that goes NaN: in the first policy phase's first batch (ME-TRPO and SLBO: H=200; MB-MPO: H=20)
+NAN_AT = {"me_trpo": 50, "slbo": 50, "mb_mpo": 10}
+LEARNERS = {"me_trpo": ("actor", "baseline", "model"), "slbo": ("actor", "critic", "optim_critic", "model"),
+            "mb_mpo": ("actor", "behaviour", "model")}
+
+
+@pytest.mark.parametrize("algo", sorted(TINY))
+def test_a_nan_imagined_step_drops_its_rollout_and_the_run_learns_on(run_recipe, tmp_path, monkeypatch, algo):
+    calls = _nan_predictions(monkeypatch, NAN_AT[algo])
+    wider = ["imagined_steps=400"] if algo == "slbo" else []  # SLBO's tiny batch is one rollout: two, so one is left
+    result = run_recipe(algo, "env=Pendulum", "logger=csv", *TINY[algo], *wider)
+    assert len(calls) > NAN_AT[algo] and result.status == "finished"
+    rejected = _scalars(tmp_path / algo, "imagined/rejected_rollouts")
+    # the one rollout, counted where it fell (MB-MPO: and one finite rollout of the other task, to keep them equal)
+    expected = 2 if algo == "mb_mpo" else 1
+    assert rejected[0][1] == expected and sum(value for _, value in rejected) == expected
+    objects = torch.load(tmp_path / algo / "checkpoint.pt", weights_only=False)["objects"]
+    for name in LEARNERS[algo]:
+        assert nonfinite_tensors(objects[name]) == [], name
+    if algo == "slbo":  # the value net stayed finite, so its loss did (it was NaN from the first stage on)
+        assert all(np.isfinite(value) for _, value in _scalars(tmp_path / algo, "train/loss_critic"))
+
+
+@pytest.mark.parametrize(("algo", "phase"), [
+    ("me_trpo", "ME-TRPO policy phase: all 2 imagined rollouts"),
+    ("slbo", "SLBO policy phase: all 1 imagined rollouts"),
+    ("mb_mpo", "MB-MPO pre-adaptation imagination: all 2 imagined rollouts of task 0"),
+])
+def test_an_all_nan_model_fails_naming_the_phase_and_the_model(run_recipe, tmp_path, monkeypatch, algo, phase):
+    _nan_predictions(monkeypatch, None)
+    model = r"the model \(EnsembleWorldModel\) predicts non-finite values$"
+    with pytest.raises(NonFiniteError, match=rf"^{phase} .*: {model}"):
+        run_recipe(algo, "env=Pendulum", "logger=none", *TINY[algo])
+    saved = RunResults.load(tmp_path / algo / "results.json")
+    assert saved.status == "failed" and phase in saved.error
+
+
+def test_a_value_net_that_goes_nan_fails_slbo_naming_the_phase(run_recipe, tmp_path, monkeypatch):
+    """The finite check behind the dropped rollouts: a critic that turns NaN anyway (here its output) stops the
+    run at the first update, where it would otherwise freeze the policy and finish."""
+    recipe = find_recipes()["slbo"].module()
+    value_network = recipe.value_network
+
+    def nan_critic(*args, **kwargs):
+        critic = value_network(*args, **kwargs)
+        critic.module.register_forward_hook(lambda module, inputs, output: output * float("nan"))
+        return critic
+
+    monkeypatch.setattr(recipe, "value_network", nan_critic)
+    with pytest.raises(NonFiniteError, match=r"^SLBO TRPO update and value fit: advantage went non-finite .*critic"):
+        run_recipe("slbo", "env=Pendulum", "logger=none", *TINY["slbo"])
+    assert RunResults.load(tmp_path / "slbo" / "results.json").status == "failed"
+
+
+def _tensor_leaves(tree, prefix=""):
+    if torch.is_tensor(tree):
+        yield prefix, tree
+    elif isinstance(tree, dict):
+        for key, value in tree.items():
+            yield from _tensor_leaves(value, f"{prefix}.{key}")
+    elif isinstance(tree, (list, tuple)):
+        for i, value in enumerate(tree):
+            yield from _tensor_leaves(value, f"{prefix}[{i}]")
+
+
+@pytest.mark.parametrize("algo", sorted(TINY))
+def test_a_finished_run_extended_equals_the_straight_run(run_recipe, tmp_path, one_thread, algo):
+    """A finished run resumed with a larger total_steps continues as if that had been the budget: a last batch
+    whose policy phase was skipped (nothing would have used it) has it done first."""
+    first, total = EXTEND[algo]
+    common = ["env=Pendulum", "logger=csv", *TINY[algo][1:]]
+    straight = run_recipe(algo, *common, f"total_steps={total}", run_dir=tmp_path / "straight")
+    assert run_recipe(algo, *common, f"total_steps={first}", run_dir=tmp_path / "extended").env_steps == first
+    extended = run_recipe(algo, *common, f"total_steps={total}", "resume=true", run_dir=tmp_path / "extended")
+    assert extended.status == "finished" and extended.env_steps == total
+    assert extended.episode_returns == straight.episode_returns and extended.eval_returns == straight.eval_returns
+    a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)
+    b = torch.load(tmp_path / "extended" / "checkpoint.pt", weights_only=False)
+    leaves_a, leaves_b = dict(_tensor_leaves(a["objects"])), dict(_tensor_leaves(b["objects"]))
+    assert leaves_a.keys() == leaves_b.keys()
+    # the collector's trajectory counter restarts with every resumed collector (Run.restore); nothing reads it
+    differ = [k for k in leaves_a if not torch.equal(leaves_a[k], leaves_b[k]) and not k.endswith("collector.traj_ids")]
+    assert differ == []  # networks, optimisers, baseline, buffer rows, imagination streams, env RNGs
+    assert all(torch.equal(x, y) for (_, x), (_, y) in zip(_tensor_leaves(a["rng"]), _tensor_leaves(b["rng"])))
 
 
 def test_me_trpo_learns_pendulum(run_recipe, one_thread):

@@ -1,10 +1,18 @@
 """The GPS recipe: settings, a smoke run on a MuJoCo env, exact resume, learning on Pendulum."""
 from __future__ import annotations
 
+import io
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 
+from torchrl_mbrl.bench.config import find_recipes
 from torchrl_mbrl.record import ConfigError, RunResults
+
+RECIPES = find_recipes(Path(__file__).resolve().parents[2] / "recipes")
 
 # two 200-step Pendulum episodes an iteration, a short S-step: plumbing only
 TINY = ["steps_per_iteration=400", "policy_iterations=50", "checkpoint_every=400"]
@@ -18,10 +26,24 @@ TINY = ["steps_per_iteration=400", "policy_iterations=50", "checkpoint_every=400
     ("init_state=[1.0,0.0]", "init_state: 2 values"),
     ("step_rule=newton", "step_rule"),
     ("min_step_mult=2.0", "must hold 1"),
+    ("metric_stream=eval eval_episodes=0", r"metric_stream=eval: needs evaluation episodes \(eval_episodes > 0\)"),
 ])
 def test_bad_settings_are_refused_before_anything_runs(recipe_config, override, message):
     with pytest.raises(ConfigError, match=message):
         recipe_config("gps", ["run_dir=/tmp/unused", *override.split()])
+
+
+def test_a_run_whose_local_models_cannot_fit_in_memory_is_refused_naming_the_size(recipe_config, monkeypatch):
+    # Humanoid-ET: 999 steps of 769-dimensional joint covariances, five samples' 393 x 393 cost Hessians a step
+    recipe = RECIPES["gps"].module()
+    monkeypatch.setattr(recipe, "physical_memory_bytes", lambda: 16 * 2**30)
+    with pytest.raises(ConfigError, match=r"env=Humanoid-ET: GPS's per-step local models would need about 23.9 GiB .* "
+                                          r"more than this machine's 16.0 GiB"):
+        recipe_config("gps", ["run_dir=/tmp/unused", "env=Humanoid-ET"])
+    recipe_config("gps", ["run_dir=/tmp/unused", "env=SlimHumanoid-ET"])  # 0.6 GiB
+    monkeypatch.setattr(recipe, "physical_memory_bytes", lambda: 128 * 2**30)
+    recipe_config("gps", ["run_dir=/tmp/unused", "env=Humanoid-ET"])
+    assert 0.9 < recipe.local_models_bytes("Humanoid-ET", 5000) / 2**30 / 24 < 1.1
 
 
 def test_the_defaults_are_the_mdgps_examples(recipe_config):
@@ -65,6 +87,23 @@ def test_a_killed_run_resumes_exactly(run_recipe, tmp_path, monkeypatch, die_aft
     assert torch.equal(a["controller"]["K"], b["controller"]["K"])
     assert all(torch.equal(a["network"][k], b["network"][k]) for k in a["network"])
     assert RunResults.load(tmp_path / "killed" / "results.json").status == "finished"
+
+
+def test_the_checkpoint_opens_without_the_recipe(run_recipe, tmp_path, one_thread):
+    # reliability probe 49: the checkpoint pickled the recipe's own classes, so only the recipe script could open it
+    run_recipe("gps", "env=Pendulum", *TINY, "total_steps=800", run_dir=tmp_path / "run")
+    path = tmp_path / "run" / "checkpoint.pt"
+    script = f"import torch; print(sorted(torch.load({str(path)!r}, weights_only=False)['objects']))"
+    opened = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path)
+    assert opened.returncode == 0, opened.stderr
+    objects = torch.load(path, weights_only=False)["objects"]
+    previous = objects["progress"]["previous"]
+    assert set(previous) == {"dynamics", "cost", "policy_linearization", "controller", "sample_cost"}
+    buffer = io.BytesIO()
+    torch.save(objects, buffer)  # the recipe's state alone: tensors, numbers and dicts only
+    buffer.seek(0)
+    reopened = torch.load(buffer, weights_only=True)
+    assert torch.equal(reopened["progress"]["previous"]["dynamics"]["F"], previous["dynamics"]["F"])
 
 
 def test_gps_learns_pendulum_in_three_iterations(run_recipe, tmp_path, one_thread):

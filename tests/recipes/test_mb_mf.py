@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from torchrl_mbrl.bench.config import find_recipes
+from torchrl_mbrl.finite import nonfinite_tensors
 from torchrl_mbrl.record import ConfigError, RunResults
 
 RECIPES = find_recipes(Path(__file__).resolve().parents[2] / "recipes")
@@ -44,6 +45,10 @@ def test_the_schedule_follows_the_originals_phases(recipe_config):
     ("total_steps=13000", "total_steps=13000: the random, model-based and DAgger phases take 13400 steps"),
     ("pretrain_whitening=true observation_norm=false", "pretrain_whitening=true: needs the policy's whitener"),
     ("dagger_actor=expert", "dagger_actor"),
+    ("buffer_size=500", r"buffer_size=500: less than one batch of the model's data \(init_random_steps=1000, then "
+                        r"model_batch_steps=1000\)"),
+    ("init_random_steps=10 model_based_steps=20 model_batch_steps=10 dagger_iterations=0 bc_batch_size=5 "
+     "total_steps=100", r"total_steps=100: less than one Pendulum episode \(200 steps\); no episode would be recorded"),
 ])
 def test_bad_settings_are_refused_before_anything_runs(recipe_config, override, message):
     with pytest.raises(ConfigError, match=message):
@@ -85,6 +90,61 @@ def test_a_run_killed_in_any_phase_resumes_in_that_phase_exactly(run_recipe, tmp
     assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
     assert torch.equal(a["cloning"]["dataset"]["action"], b["cloning"]["dataset"]["action"])
     assert RunResults.load(tmp_path / "killed" / "results.json").status == "finished"
+
+
+def differences(a, b, path: str = "") -> list[str]:
+    """Where two checkpoint trees differ: every tensor compared exactly (dtype and shape too), every other leaf by
+    ``==``."""
+    if torch.is_tensor(a) or torch.is_tensor(b):
+        same = torch.is_tensor(a) and torch.is_tensor(b) and a.dtype == b.dtype and torch.equal(a, b)
+        return [] if same else [path]
+    if isinstance(a, dict) and isinstance(b, dict):
+        if a.keys() != b.keys():
+            return [f"{path} (keys)"]
+        return [d for k in a for d in differences(a[k], b[k], f"{path}.{k}")]
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        if len(a) != len(b):
+            return [f"{path} (length)"]
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in differences(x, y, f"{path}[{i}]")]
+    return [] if a == b else [path]
+
+
+def test_a_run_stopped_at_the_ppo_hand_over_resumes_bit_for_bit(run_recipe, tmp_path, monkeypatch, die_after,
+                                                                 one_thread):
+    """The checkpoint at the hand-over (step 800 here: 600 model-based steps, one DAgger batch of 200) holds the
+    cloned policy. The straight process still carried behaviour cloning's last gradient on it, which PPO's
+    first step added to its own; a resumed process has none. Two PPO batches after the hand-over."""
+    common = [*TINY, "dagger_iterations=1", "total_steps=1200", "checkpoint_every=400", "logger=none"]
+    straight = run_recipe("mb_mf", *common, run_dir=tmp_path / "straight")
+    with monkeypatch.context() as patch:
+        die_after(patch, 900)  # in the first PPO batch: the checkpoint at 800, the hand-over, is the last one
+        with pytest.raises(KeyboardInterrupt):
+            run_recipe("mb_mf", *common, run_dir=tmp_path / "killed")
+    saved = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)
+    assert saved["objects"]["policy"]["_extra_state"]["active"] == "actor" and saved["results"].env_steps == 800
+    resumed = run_recipe("mb_mf", *common, "resume=true", run_dir=tmp_path / "killed")
+    assert resumed.status == "finished" and resumed.env_steps == 1200
+    assert (resumed.episode_returns, resumed.episode_steps) == (straight.episode_returns, straight.episode_steps)
+    assert resumed.eval_returns == straight.eval_returns
+    a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)["objects"]
+    b = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)["objects"]
+    assert differences(a, b) == []  # the policy, its whitener, the value net, PPO's Adam moments, model, buffer, envs
+
+
+def test_a_nan_reward_in_the_ppo_phase_never_reaches_an_update(run_recipe, tmp_path, monkeypatch, nan_reward_at):
+    """PPO takes over at step 800; the reward of step 850 is NaN. The steps whose advantages it reaches (800-849:
+    it and those before it in its episode) are left out of that batch's update; the weights stay finite and the
+    run finishes (without the guard the policy turned NaN, was checkpointed, and the run died 150 steps later)."""
+    nan_reward_at(monkeypatch, "mb_mf", 850)
+    result = run_recipe("mb_mf", *TINY, "dagger_iterations=1", "total_steps=1200", "checkpoint_every=400",
+                        "logger=csv")
+    assert result.status == "finished" and result.env_steps == 1200
+    log = (tmp_path / "mb_mf" / "logs" / "scalars" / "data" / "rejected_transitions.csv").read_text().splitlines()
+    assert [line.split(",") for line in log] == [[str(step), "50.0" if step == 1000 else "0.0"]
+                                                  for step in range(200, 1201, 200)]
+    objects = torch.load(tmp_path / "mb_mf" / "checkpoint.pt", weights_only=False)["objects"]
+    for name in ("policy", "critic", "ppo", "model", "model_trainer", "cloning"):
+        assert nonfinite_tensors(objects[name]) == [], name  # the policy, its whitener, the value net, Adam's moments
 
 
 def test_the_hand_overs_on_inverted_pendulum(run_recipe, one_thread):

@@ -6,6 +6,7 @@ import pytest
 import torch
 from hydra.errors import ConfigCompositionException
 
+from torchrl_mbrl.finite import nonfinite_tensors
 from torchrl_mbrl.record import Run, RunResults
 
 TINY = {
@@ -58,7 +59,8 @@ def test_resume_continues_exactly(run_recipe, tmp_path, monkeypatch, die_after, 
         die_after(patch, 600)  # after the checkpoint at 400: steps 400-600 are lost and redone
         with pytest.raises(KeyboardInterrupt):
             run_recipe(algo, *common, run_dir=tmp_path / "killed")
-    assert RunResults.load(tmp_path / "killed" / "results.json").status == "failed"
+    # the fixture raises KeyboardInterrupt, as Ctrl-C would
+    assert RunResults.load(tmp_path / "killed" / "results.json").status == "interrupted"
     resumed = run_recipe(algo, *common, "resume=true", run_dir=tmp_path / "killed")
     assert resumed.episode_steps == straight.episode_steps
     assert resumed.episode_returns == straight.episode_returns  # same actions, same env draws
@@ -69,6 +71,25 @@ def test_resume_continues_exactly(run_recipe, tmp_path, monkeypatch, die_after, 
     a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)["objects"]["actor"]
     b = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)["objects"]["actor"]
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize("algo, rejected", [("sac", 1), ("td3", 1), ("ppo", 50), ("trpo", 50)])
+def test_a_nan_reward_never_reaches_an_update_and_the_weights_stay_finite(run_recipe, tmp_path, monkeypatch,
+                                                                         nan_reward_at, algo, rejected):
+    """One NaN reward at step 250 of 600. The replay learners drop that transition at the buffer; the on-policy
+    ones leave out the steps whose advantages it reaches (steps 200-249: the bad one and those before it in
+    its episode). Without the guards the weights turn NaN and the run dies at its checkpoint or its next action."""
+    nan_reward_at(monkeypatch, algo, 250)
+    result = run_recipe(algo, "env=Pendulum", "logger=csv", *TINY[algo], "total_steps=600", "checkpoint_every=200")
+    assert result.status == "finished" and result.env_steps == 600
+    log = (tmp_path / algo / "logs" / "scalars" / "data" / "rejected_transitions.csv").read_text().splitlines()
+    assert [line.split(",") for line in log] == [["200", "0.0"], ["400", f"{rejected}.0"], ["600", "0.0"]]
+    objects = torch.load(tmp_path / algo / "checkpoint.pt", weights_only=False)["objects"]
+    learned = [name for name in objects if name not in ("env", "eval_env", "buffer", "updates")]
+    assert {"actor"} <= set(learned) and all(nonfinite_tensors(objects[name]) == [] for name in learned), learned
+    if algo in ("sac", "td3"):
+        stored = objects["buffer"]["_storage"]["_storage"]
+        assert len(stored["observation"]) == 599 and torch.isfinite(stored["next.reward"]).all()
 
 
 def test_sac_learns_pendulum(run_recipe):

@@ -34,7 +34,7 @@ RECIPES = {
                "dagger_steps=150", "frames_per_batch=200", "relabel_chunk=50", "eval_episodes=1", "model_epochs=2",
                "total_steps=1000"], {"acting", "model_fit", "policy_update", "evaluation", "relabelling"}),
     "ilqg": (["model=ensemble", "horizon=5", "iterations=2", "num_trajectories=3", "frames_per_batch=50",
-              "checkpoint_every=50", "total_steps=100", "init_random_steps=50", "num_members=2", "hidden_sizes=[16,16]",
+              "checkpoint_every=50", "total_steps=200", "init_random_steps=150", "num_members=2", "hidden_sizes=[16,16]",
               "weight_decay=0", "model_epochs=1"], {"acting", "model_fit"}),
     "gps": (["steps_per_iteration=400", "policy_iterations=20", "total_steps=800"],
             {"acting", "model_fit", "policy_update", "evaluation"}),
@@ -64,7 +64,7 @@ def test_phase_seconds_survive_a_resume(run_recipe, tmp_path, monkeypatch, die_a
         with pytest.raises(KeyboardInterrupt):
             run_recipe("sac", *common, run_dir=tmp_path / "killed")
     killed = RunResults.load(tmp_path / "killed" / "results.json")
-    assert killed.status == "failed" and killed.phase_seconds["acting"] > 0  # recorded up to the kill
+    assert killed.status == "interrupted" and killed.phase_seconds["acting"] > 0  # recorded up to the kill
     first_part = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)["phase_seconds"]
     assert set(first_part) == {"acting", "policy_update", "evaluation"}
     resumed = run_recipe("sac", *common, "resume=true", run_dir=tmp_path / "killed")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchrl_mbrl.record import RunResults
+from torchrl_mbrl.record import Run, RunResults
 
 TINY = ["num_inducing=20", "model_iterations=20", "num_basis=5", "planning_horizon=10", "policy_iterations=3",
         "initial_state_samples=50"]
@@ -40,6 +40,31 @@ def test_resume_continues_exactly(run_recipe, tmp_path, monkeypatch, die_after):
     b = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)["objects"]
     for name in ("controller", "model"):
         assert all(torch.equal(a[name][k], b[name][k]) for k in a[name]), name
+
+
+def test_a_non_finite_transition_is_left_out_of_the_model_and_counted(run_recipe, tmp_path, monkeypatch):
+    # the collector hands over one transition whose next observation is NaN (the env itself goes on): reliability
+    # probe 33's fault, inside the run
+    original = Run.collect
+
+    def collect(self, collector, *args, **kwargs):
+        for batch in original(self, collector, *args, **kwargs):
+            if self.env_steps == 0:
+                batch["next", "observation"][57, 0] = float("nan")
+            yield batch
+
+    monkeypatch.setattr(Run, "collect", collect)
+    result = run_recipe("pilco", "env=MountainCar", "logger=csv", "total_steps=400", *TINY)
+    assert result.status == "finished"
+    rows = (tmp_path / "pilco" / "logs" / "scalars" / "data" / "rejected_transitions.csv").read_text().split()
+    assert [row.split(",")[:2] for row in rows] == [["200", "1.0"], ["400", "0.0"]]
+    model = torch.load(tmp_path / "pilco" / "checkpoint.pt", weights_only=False)["objects"]["model"]
+    assert all(bool(torch.isfinite(v).all()) for v in model.values() if v.is_floating_point())
+
+
+def test_a_kernel_matrix_that_needs_its_jitter_names_it(run_recipe):
+    with pytest.raises(torch.linalg.LinAlgError, match=r"K\(Z, Z\).* jitter=0 is too small"):
+        run_recipe("pilco", "env=MountainCar", "seed=3", "logger=none", "total_steps=400", "jitter=0", *TINY)
 
 
 def test_pilco_learns_mountain_car(run_recipe, one_thread):

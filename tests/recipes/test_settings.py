@@ -9,6 +9,7 @@ import pytest
 
 from torchrl_mbrl.bench.config import find_recipes
 from torchrl_mbrl.record import ConfigError
+from torchrl_mbrl.record.schema import describe_devices
 from torchrl_mbrl.suite import ENV_NAMES
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -18,6 +19,14 @@ RECIPES = find_recipes(ROOT / "recipes")
 @pytest.mark.parametrize("algo", sorted(RECIPES))
 def test_every_recipe_default_validates_on_every_env(recipe_config, algo):
     for env in ENV_NAMES:
+        if algo == "gps" and env == "Humanoid-ET":  # refused where its local models cannot fit (the paper: N/A)
+            gps = RECIPES["gps"].module()
+            need = gps.local_models_bytes(env, recipe_config("gps", []).steps_per_iteration)
+            have = gps.physical_memory_bytes()
+            if have is not None and need > have:
+                with pytest.raises(ConfigError, match="GPS's per-step local models would need about"):
+                    recipe_config(algo, [f"env={env}"])
+                continue
         settings = recipe_config(algo, [f"env={env}"])
         assert settings.env == env and settings.total_steps >= 1
 
@@ -33,7 +42,7 @@ def test_every_recipe_default_validates_on_every_env(recipe_config, algo):
          ["seed='abc': expected an integer >= 0", "total_steps='abc': expected an integer >= 1",
           "lr='fast': expected a number > 0", "batch_size=-1: expected an integer >= 1",
           "frames_per_batch=0: expected an integer >= 1"]),
-        ("ppo", ["device=gpu", "epochs=0"], ["device='gpu': expected a torch device such as cpu, cuda or cuda:1",
+        ("ppo", ["device=gpu", "epochs=0"], [f"device='gpu': expected {describe_devices()}",
                                              "epochs=0: expected an integer >= 1"]),
         ("trpo", ["env=Cheetah", "obs_noise=-0.1"], ["env='Cheetah': expected one of Pendulum, InvertedPendulum, "
                                                     + ", ".join(ENV_NAMES[2:]), "obs_noise=-0.1: expected a number >= 0"]),

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchrl_mbrl.record import Run
+from torchrl_mbrl.record import ConfigError, Run
 
 # small planners and models: the recipes' logic at CPU-test cost
 FAST = ["population=32", "num_elites=4", "cem_iterations=2", "horizon=5", "hidden_sizes=[32,32]", "model_epochs=2"]
@@ -35,6 +35,25 @@ def test_env_overrides_apply_unless_given_on_the_command_line(recipe_config):
     assert recipe_config("pets_cem", ["env=Hopper"]).horizon == 100
     assert recipe_config("pets_rs", ["env=HalfCheetah"]).horizon == 30  # the variants' sections are separate
     assert recipe_config("gt_cem", []).to_dict()["horizon"] == 30
+
+
+@pytest.mark.parametrize("algo", sorted(TINY))
+def test_a_budget_shorter_than_one_episode_is_refused(recipe_config, algo):
+    """400 steps of HalfCheetah (1000-step episodes) would finish with no episode and a NaN metric; on an -ET env
+    episodes may end sooner, so there it is allowed (the paper's termination sweeps run 500 steps)."""
+    with pytest.raises(ConfigError) as caught:
+        recipe_config(algo, ["env=HalfCheetah", *TINY[algo]])
+    assert caught.value.problems == [
+        "total_steps=400: less than one HalfCheetah episode (1000 steps); no episode would be recorded"]
+    assert recipe_config(algo, ["env=Hopper-ET", *TINY[algo]]).total_steps == 400
+
+
+@pytest.mark.parametrize("algo", ["rs", "pets_cem"])
+def test_random_steps_that_fill_the_budget_are_refused(recipe_config, algo):
+    with pytest.raises(ConfigError) as caught:
+        recipe_config(algo, ["env=Pendulum", *TINY[algo], "init_random_steps=400"])
+    assert caught.value.problems == ["init_random_steps=400: at least total_steps=400, so the planner would never act"]
+    assert recipe_config(algo, ["env=Pendulum", *TINY[algo], "init_random_steps=399"]).init_random_steps == 399
 
 
 def test_every_variant_runs_one_script_with_its_own_config():
@@ -148,7 +167,7 @@ def test_resume_leaves_a_finished_run_alone_and_refuses_changed_settings(run_rec
     longer = run_recipe("gt_rs", *[a for a in tiny if not a.startswith("total_steps")], "total_steps=600",
                         "resume=true", run_dir=tmp_path / "run")  # a larger budget extends the run
     assert longer.env_steps == 600 and longer.episode_steps == [200, 400, 600] and longer.config["total_steps"] == 600
-    with pytest.raises(ValueError, match="total_steps=200 is below the 600 env steps"):
+    with pytest.raises(ValueError, match="total_steps=200: .* was run with total_steps=600"):
         run_recipe("gt_rs", *[a for a in tiny if not a.startswith("total_steps")], "total_steps=200", "resume=true",
                    run_dir=tmp_path / "run")
 

@@ -1,10 +1,12 @@
-"""The SVG(1) recipe: a smoke run with its stored behaviour statistics, exact resume, and learning on Pendulum."""
+"""The SVG(1) recipe: a smoke run with its stored behaviour statistics, exact resume, a NaN reward kept out of the
+buffer, and learning on Pendulum."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
 
+from torchrl_mbrl.finite import nonfinite_tensors
 from torchrl_mbrl.record import RunResults
 
 TINY = ["total_steps=400", "warmup_steps=200", "frames_per_batch=200", "batch_size=32", "utd_ratio=0.25",
@@ -42,6 +44,20 @@ def test_resume_continues_exactly(run_recipe, tmp_path, monkeypatch, die_after):
     a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)["objects"]["loss"]
     b = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)["objects"]["loss"]
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)  # policy, value, its target, model
+
+
+def test_a_nan_reward_is_refused_at_the_buffer_and_the_weights_stay_finite(run_recipe, tmp_path, monkeypatch,
+                                                                          nan_reward_at):
+    nan_reward_at(monkeypatch, "svg", 250)
+    result = run_recipe("svg", "env=Pendulum", "logger=csv", *TINY, "total_steps=600")
+    assert result.status == "finished" and result.env_steps == 600
+    rejected = (tmp_path / "svg" / "logs" / "scalars" / "data" / "rejected_transitions.csv").read_text().splitlines()
+    assert [line.split(",") for line in rejected] == [["200", "0.0"], ["400", "1.0"], ["600", "0.0"]]
+    objects = torch.load(tmp_path / "svg" / "checkpoint.pt", weights_only=False)["objects"]
+    for name in ("actor", "loss", "optim_actor", "optim_value", "optim_model"):
+        assert nonfinite_tensors(objects[name]) == [], name  # policy, value, its target, model, Adam's moments
+    stored = objects["buffer"]["_storage"]["_storage"]
+    assert len(stored["observation"]) == 599 and torch.isfinite(stored["next.reward"]).all()
 
 
 def test_svg_learns_pendulum(run_recipe, one_thread):

@@ -6,6 +6,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_mbrl.record import Run, RunResults
+from torchrl_mbrl.record.files import save_checkpoint
 
 
 def _batch(rewards, dones):
@@ -93,19 +94,6 @@ def test_bad_settings(tmp_path):
     with pytest.raises(ValueError, match="not a torchrl_mbrl.results"):
         (tmp_path / "bad.json").write_text('{"format": "other"}')
         RunResults.load(tmp_path / "bad.json")
-
-
-def test_a_damaged_checkpoint_is_named_and_the_run_marked_failed(tmp_path):
-    run = _run(tmp_path)
-    run.record(_batch([1, 1], [False, True]))
-    run.checkpoint({"net": torch.nn.Linear(2, 2)})
-    path = tmp_path / "run" / "checkpoint.pt"
-    path.write_bytes(path.read_bytes()[:100])  # truncated, as by a full disk or a kill mid-copy
-    resumed = _run(tmp_path, resume=True)
-    with pytest.raises(RuntimeError, match=f"the checkpoint {path} is damaged .* Delete it"):
-        resumed.restore({"net": torch.nn.Linear(2, 2)})
-    saved = RunResults.load(tmp_path / "run" / "results.json")
-    assert saved.status == "failed" and "damaged" in saved.error
 
 
 def test_a_checkpoint_of_another_state_layout_is_named(tmp_path):
@@ -292,7 +280,7 @@ def test_results_and_checkpoints_from_before_the_phases_still_load(tmp_path):
     payload = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
     del payload["phase_seconds"]
     del payload["results"].__dict__["phase_seconds"]
-    torch.save(payload, tmp_path / "run" / "checkpoint.pt")
+    save_checkpoint(payload, tmp_path / "run", env_steps=2)  # rewritten with its checksum
     resumed = _run(tmp_path, logger="none", resume=True)
     assert resumed.restore({}) and resumed.phase_seconds == {} and resumed.results.phase_seconds == {}
     with resumed.timed("model_fit"):

@@ -7,6 +7,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from torchrl_mbrl.record import ConfigError, RunSettings, check_config, setting
+from torchrl_mbrl.record.schema import describe_devices
 
 
 @dataclass
@@ -47,7 +48,7 @@ def test_every_bad_key_is_named_with_its_value_and_what_is_valid():
         "seed='abc': expected an integer >= 0",
         "total_steps=1.5: expected an integer >= 1",
         "obs_noise=nan: expected a number >= 0",
-        "device='gpu': expected a torch device such as cpu, cuda or cuda:1",
+        f"device='gpu': expected {describe_devices()}",
         "logger='tensorboard': expected one of csv, wandb, none",
         "wandb_mode: missing",
         "resume=1: expected true or false",

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import pytest
 import torch
@@ -119,3 +120,43 @@ def test_expert_actions_relabel_every_state_in_chunks():
     assert expert.calls == 5 and expert.resets == 6  # ceil(35 / 8) chunks, each planned afresh; left reset
     with pytest.raises(ValueError, match="chunk_size"):
         expert_actions(expert, obs, chunk_size=0)
+
+
+def test_a_fit_leaves_no_gradient_on_the_policy():
+    """MB-MF's PPO steps the cloned policy next: a gradient left on it would enter PPO's first step in a straight
+    run and not in one resumed from a checkpoint (which holds no gradients)."""
+    actor = gaussian_actor(3, 2, hidden_sizes=(8,))
+    cloning = BehaviourCloning(actor, batch_size=50, epochs=2, seed=0)
+    cloning.add(demonstrations(200))
+    cloning.fit()
+    assert [p.grad for p in actor.parameters()] == [None] * len(list(actor.parameters()))
+
+
+def test_pairs_with_a_nan_or_inf_are_left_out_of_the_set():
+    cloning = BehaviourCloning(gaussian_actor(3, 2, hidden_sizes=(8,)), batch_size=50, epochs=2, seed=0)
+    data = demonstrations(200)
+    data["observation"][3, 1] = float("nan")
+    data["action"][7, 0] = float("inf")
+    assert cloning.add(data) == 2 and len(cloning) == 198
+    assert torch.isfinite(cloning.dataset["observation"]).all() and torch.isfinite(cloning.dataset["action"]).all()
+    assert cloning.add(demonstrations(10)) == 0 and len(cloning) == 208
+    assert all(map(math.isfinite, cloning.fit().train_loss))
+
+
+def test_a_policy_that_goes_nonfinite_in_a_fit_fails_naming_the_phase(monkeypatch):
+    from torchrl_mbrl.finite import NonFiniteError
+
+    actor = gaussian_actor(3, 2, hidden_sizes=(8,))
+    cloning = BehaviourCloning(actor, batch_size=50, epochs=2, seed=0)
+    cloning.add(demonstrations(100))
+    step = cloning.optimizer.step
+
+    def diverging_step(*args, **kwargs):  # as an exploding gradient would leave it
+        out = step(*args, **kwargs)
+        with torch.no_grad():
+            next(actor.parameters())[0, 0] = float("nan")
+        return out
+
+    monkeypatch.setattr(cloning.optimizer, "step", diverging_step)
+    with pytest.raises(NonFiniteError, match="behaviour cloning: policy went non-finite"):
+        cloning.fit()

@@ -8,8 +8,11 @@
 ``run`` and ``status`` take the sweep settings of :class:`~torchrl_mbrl.bench.SweepConfig` as ``key=value``;
 ``report`` takes ``dir`` (the sweep folder; default ``out/name`` of the settings), ``to`` (default
 ``<dir>/report``) and ``window``. ``run`` exits with status 1 if any run failed, was interrupted or has a
-damaged ``results.json`` / ``job.json`` (named, not run; the others go on). A user error (an unknown setting,
-algorithm or env, a missing file, bad seeds) prints one line and exits with status 2; ``--help`` prints this.
+damaged ``results.json`` / ``job.json`` (named, not run; the others go on). A run whose ``results.json``
+recorded other settings than the sweep now asks for (an edited sweep file) is ``stale`` in ``status``; ``run``
+moves it aside, whole, to ``<run>.stale-<n>/`` and runs it again; ``report`` lists it apart. A user error (an
+unknown setting, algorithm or env, a missing file, bad seeds) prints one line and exits with status 2; ``--help``
+prints this.
 """
 from __future__ import annotations
 
@@ -21,8 +24,8 @@ from pathlib import Path
 import yaml
 
 from torchrl_mbrl.bench.config import SweepConfig, load_sweep_config, parse_overrides
-from torchrl_mbrl.bench.grid import expand_grid
-from torchrl_mbrl.bench.jobs import job_status
+from torchrl_mbrl.bench.grid import expand_grid, resolve_job_configs
+from torchrl_mbrl.bench.jobs import describe_settings, job_status, stale_run
 from torchrl_mbrl.bench.report import write_report
 from torchrl_mbrl.bench.sweep import run_sweep
 
@@ -68,9 +71,11 @@ def _command(command: str, args: list[str]) -> int:
     config = load_sweep_config(args)
     if command == "status":
         jobs = expand_grid(config)
-        statuses = [(job_status(job.to_dict()), job.key) for job in jobs]
-        for status, key in statuses:
-            print(f"{status:>8}  {key}")
+        resolve_job_configs(config, jobs)  # what each run should have recorded (bad settings: `run` names them)
+        statuses = [(job_status(job.to_dict()), job) for job in jobs]
+        for status, job in statuses:
+            note = f"  recorded {describe_settings(stale_run(job.to_dict()))}" if status == "stale" else ""
+            print(f"{status:>8}  {job.key}{note}")
         print(", ".join(f"{n} {s}" for s, n in Counter(s for s, _ in statuses).most_common()))
         return 0
     summary = run_sweep(config)

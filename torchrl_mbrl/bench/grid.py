@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import re
 import sys
 from dataclasses import asdict, dataclass, field
@@ -9,9 +10,9 @@ from pathlib import Path
 from typing import Any
 
 from torchrl_mbrl.bench.config import SCHEMES, SweepConfig
-from torchrl_mbrl.record import ConfigError
+from torchrl_mbrl.record import ConfigError, host_checks
 
-__all__ = ["Job", "check_job_settings", "expand_grid", "variant_name"]
+__all__ = ["Job", "check_job_settings", "expand_grid", "resolve_job_configs", "variant_name"]
 
 
 def _format(value: Any) -> str:
@@ -30,6 +31,8 @@ class Job:
     ``axes`` are the grid coordinates besides algorithm, env and seed (they name the run's folder);
     ``settings`` every override the recipe gets (axes translated to recipe keys, plus the sweep's fixed
     ``overrides``). ``env`` is the env the recipe runs (an early-termination scheme picks X or X-ET).
+    ``config`` is the recipe's whole resolved config for this job (what its ``results.json`` will record),
+    filled by :func:`resolve_job_configs`; a run that recorded other values is stale (``jobs.stale_settings``).
     """
 
     algo: str
@@ -46,6 +49,7 @@ class Job:
     wandb_project: str = "torchrl_mbrl"
     wandb_mode: str = "offline"
     wandb_group: str = ""
+    config: dict[str, Any] = field(default_factory=dict)
 
     @property
     def key(self) -> str:
@@ -125,26 +129,46 @@ def expand_grid(config: SweepConfig) -> list[Job]:
     return list(jobs.values())
 
 
-def check_job_settings(config: SweepConfig, jobs: list[Job]) -> None:
-    """Validate every job's settings with its recipe's own schema (its ``configure``), before anything runs.
+def resolve_job_configs(config: SweepConfig, jobs: list[Job]) -> dict[tuple[str, str], list[str]]:
+    """Fill each job's :attr:`Job.config` with the settings its recipe resolves from its overrides (Hydra's
+    composition, then the recipe's ``configure``: per-env defaults, validation), as its ``results.json`` will
+    record them; a job whose settings the recipe refuses keeps ``{}``.
 
-    Seeds and run folders aside, jobs that share a recipe, env and settings are checked once.
+    Seeds and run folders aside, jobs that share a recipe, env and settings are resolved once.
+
+    Returns:
+        ``{(algo, problem): [runs]}``: every bad setting, with the runs (``env/variant``) it concerns.
+    """
+    problems: dict[tuple[str, str], list[str]] = {}
+    resolved: dict[tuple, dict[str, Any]] = {}
+    for job in jobs:
+        signature = (job.algo, job.env, tuple(sorted((k, repr(v)) for k, v in job.settings.items())), job.total_steps)
+        if signature not in resolved:
+            resolved[signature] = {}
+            try:
+                settings = config.recipe(job.algo).settings(job.overrides())
+            except ConfigError as exc:
+                for problem in exc.problems:
+                    problems.setdefault((job.algo, problem), []).append(f"{job.env}/{variant_name(job.axes)}")
+            else:
+                values = settings.to_dict() if hasattr(settings, "to_dict") else dict(settings)
+                # as the results file will hold them: lists, not tuples
+                resolved[signature] = json.loads(json.dumps(values, default=str))
+        if resolved[signature]:  # the same for every job of the signature but for its seed and folder
+            job.config = {**resolved[signature], "seed": job.seed, "run_dir": job.run_dir}
+    return problems
+
+
+def check_job_settings(config: SweepConfig, jobs: list[Job]) -> None:
+    """Validate every job's settings with its recipe's own schema (its ``configure``), before anything runs, and
+    fill each job's :attr:`Job.config` (:func:`resolve_job_configs`).
 
     Raises:
         ValueError: one line per bad setting, with the runs it concerns.
     """
-    problems: dict[tuple[str, str], list[str]] = {}
-    seen: set[tuple] = set()
-    for job in jobs:
-        signature = (job.algo, job.env, tuple(sorted((k, repr(v)) for k, v in job.settings.items())), job.total_steps)
-        if signature in seen:
-            continue
-        seen.add(signature)
-        try:
-            config.recipe(job.algo).settings(job.overrides())
-        except ConfigError as exc:
-            for problem in exc.problems:
-                problems.setdefault((job.algo, problem), []).append(f"{job.env}/{variant_name(job.axes)}")
+    # a cluster's workers are other machines: what this host has (a GPU, its memory) says nothing about them
+    with host_checks(config.launcher == "local"):
+        problems = resolve_job_configs(config, jobs)
     if problems:
         lines = [f"{algo}: {problem} (runs {', '.join(runs)})" for (algo, problem), runs in problems.items()]
         raise ValueError(f"{len(lines)} invalid recipe setting(s) in this sweep; nothing was run:\n  " + "\n  ".join(lines))

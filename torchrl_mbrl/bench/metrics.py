@@ -1,20 +1,74 @@
-"""The paper's metrics on results files: final performance, seed statistics, learning curves, timing."""
+"""The paper's metrics on results files: final performance, seed statistics, learning curves, timing.
+
+A non-finite episode return (NaN or inf from a faulty env step; ``null`` in a strict-JSON ``results.json``) is
+never averaged in, and never dropped unseen: :func:`nonfinite_episodes` names each one, :func:`finite_episodes`
+is the run without them (what its metric and curve are computed from), and :func:`mean_std` says which seeds
+had no finite metric at all.
+"""
 from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
 
 import numpy as np
 
 from torchrl_mbrl.suite import env_spec
 from torchrl_mbrl.record.results import RunResults, final_performance  # the metric is defined with the results
 
-__all__ = ["action_seconds", "final_performance", "learning_curve", "mean_std", "real_time"]
+__all__ = ["SeedStats", "action_seconds", "final_performance", "finite_episodes", "learning_curve", "mean_std",
+           "nonfinite_episodes", "real_time"]
+
+#: the episode streams of a results file: (returns field, steps field, lengths field)
+STREAMS = (("episode_returns", "episode_steps", "episode_lengths"), ("eval_returns", "eval_steps", "eval_lengths"))
 
 
-def mean_std(values: list[float]) -> tuple[float, float, int]:
-    """Mean and (population) standard deviation over seeds, ignoring NaN runs; and how many counted."""
-    values = np.asarray([v for v in values if np.isfinite(v)], dtype=float)
-    if not values.size:
-        return float("nan"), float("nan"), 0
-    return float(values.mean()), float(values.std()), int(values.size)
+class SeedStats(NamedTuple):
+    """:func:`mean_std` of one table cell."""
+
+    mean: float
+    std: float
+    counted: int  # seeds with a finite metric: those the mean and std are over
+    left_out: tuple[int, ...]  # positions of the seeds whose metric is not finite (no finite episode)
+
+
+def mean_std(values: list[float]) -> SeedStats:
+    """Mean and (population) standard deviation over seeds of the finite values, how many those are, and the
+    positions of the others: a seed without a finite metric cannot be averaged, and the caller names it."""
+    values = np.asarray(values, dtype=float)
+    finite = np.isfinite(values)
+    left_out = tuple(int(i) for i in np.flatnonzero(~finite))
+    if not finite.any():
+        return SeedStats(float("nan"), float("nan"), 0, left_out)
+    return SeedStats(float(values[finite].mean()), float(values[finite].std()), int(finite.sum()), left_out)
+
+
+def _returns(result: RunResults, name: str) -> np.ndarray:
+    # null (strict JSON's non-finite value) reads as None, or as NaN once the results file maps it back
+    return np.asarray([np.nan if v is None else v for v in getattr(result, name)], dtype=float)
+
+
+def nonfinite_episodes(result: RunResults) -> list[tuple[str, int, int]]:
+    """``(field, index, env_step)`` of every episode (training and evaluation) whose return is not finite, e.g.
+    ``("episode_returns", 3, 800)``: the fourth training episode, which ended at env step 800."""
+    found = []
+    for returns, steps, _ in STREAMS:
+        values, ends = _returns(result, returns), getattr(result, steps)
+        found += [(returns, int(i), int(ends[i]) if i < len(ends) else -1) for i in np.flatnonzero(~np.isfinite(values))]
+    return found
+
+
+def finite_episodes(result: RunResults) -> RunResults:
+    """A copy of ``result`` without its non-finite episodes (in both streams); ``result`` itself if it has none.
+
+    Its metric is then the mean of the finite episodes of the window, and its curve is made of them."""
+    changes = {}
+    for returns, steps, lengths in STREAMS:
+        keep = np.isfinite(_returns(result, returns))
+        if not keep.all():
+            for name in (returns, steps, lengths):
+                values = getattr(result, name)
+                changes[name] = [v for v, k in zip(values, keep) if k] if len(values) == len(keep) else list(values)
+    return dataclasses.replace(result, **changes) if changes else result
 
 
 def learning_curve(result: RunResults, *, iteration_steps: int | None = None, smoothing: int = 5
@@ -24,12 +78,12 @@ def learning_curve(result: RunResults, *, iteration_steps: int | None = None, sm
 
     An iteration is ``iteration_steps`` env steps, by default the recipe's ``frames_per_batch`` (one
     collection-and-update cycle). Iterations before the first finished episode are left out; windows with
-    no episode repeat the previous value."""
+    no episode repeat the previous value. Non-finite episodes are left out (:func:`finite_episodes`)."""
     if iteration_steps is None:
         iteration_steps = int(result.config.get("frames_per_batch") or 1000)
     if iteration_steps < 1 or smoothing < 1:
         raise ValueError(f"need iteration_steps >= 1 and smoothing >= 1, got {iteration_steps}, {smoothing}")
-    episode_steps, episode_returns = result.metric_episodes()  # the stream the paper's metric uses
+    episode_steps, episode_returns = finite_episodes(result).metric_episodes()  # the stream the paper's metric uses
     if not episode_returns:
         return np.zeros(0, dtype=np.int64), np.zeros(0)
     ends = np.asarray(episode_steps)

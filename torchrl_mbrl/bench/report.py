@@ -15,6 +15,15 @@ Writes, under ``<sweep>/report/`` (or ``out=``):
 
 A table is written only when the sweep has runs for it. Every number is computed from the runs'
 ``results.json``; the published ones come from ``paper_results.json`` (transcribed from the paper).
+
+No run is left out unseen. ``report.md`` names, by run folder:
+- stale runs (left out of the tables): a run whose recorded settings differ from the sweep's (``grid.json`` of
+  its last ``bench run``), and the runs ``bench run`` moved aside to ``<run>.stale-<n>/``, with each differing key
+  and both values;
+- runs with non-finite episode returns (each episode's index and env step): their metric is the mean of their
+  finite episodes, and a table cell says how many of its seeds have any; a seed with no finite episode has no
+  metric, is counted in the cell's seeds and named, and the mean is over the others;
+- rows whose runs differ in a setting (mixed in one mean), beside the settings the runs share.
 """
 from __future__ import annotations
 
@@ -30,12 +39,14 @@ from typing import Any
 import numpy as np
 
 from torchrl_mbrl.bench.config import SCHEMES, find_recipes
-from torchrl_mbrl.bench.grid import variant_name
-from torchrl_mbrl.bench.jobs import JOB_FILE, error_line
-from torchrl_mbrl.bench.metrics import action_seconds, final_performance, learning_curve, mean_std, real_time
+from torchrl_mbrl.bench.grid import Job, variant_name
+from torchrl_mbrl.bench.jobs import JOB_FILE, STALE_DIR, STALE_FILE, describe_settings, error_line, stale_settings
+from torchrl_mbrl.bench.metrics import (action_seconds, final_performance, finite_episodes, learning_curve, mean_std,
+                                        nonfinite_episodes, real_time)
 from torchrl_mbrl.suite import ENV_NAMES, env_spec
 from torchrl_mbrl.record import RunResults
 from torchrl_mbrl.record.results import DamagedFileError, read_json
+from torchrl_mbrl.record.run import RESUMABLE_CHANGES
 from torchrl_mbrl.record.timing import PHASES
 
 __all__ = ["RunRecord", "collect_runs", "display_name", "paper_results", "write_report"]
@@ -44,6 +55,8 @@ DISPLAY = {"gt_cem": "GT-CEM", "gt_rs": "GT-RS", "rs": "RS", "mb_mf": "MB-MF", "
            "pets_rs": "PETS-RS", "me_trpo": "ME-TRPO", "gps": "GPS", "pilco": "PILCO", "svg": "SVG", "mb_mpo": "MB-MPO",
            "slbo": "SLBO", "ppo": "PPO", "trpo": "TRPO", "td3": "TD3", "sac": "SAC", "ilqg": "iLQG", "random": "Random"}
 NOISE_KEYS = ("obs_noise", "action_noise")
+#: settings that differ from run to run of one row by design (or do not change results): never "mixed settings"
+PER_RUN = {"seed", *RESUMABLE_CHANGES} - {"total_steps"}
 
 
 def display_name(algo: str) -> str:
@@ -68,6 +81,14 @@ class RunRecord:
     results: RunResults | None
     error: str | None = None
     run_dir: Path = field(default_factory=Path)
+    key: str = ""  # the run folder, relative to the sweep folder: what the report names it by
+    stale: dict[str, tuple[Any, Any]] | None = None  # a stale run: {setting: (recorded, the sweep's)}
+    moved_from: str | None = None  # a stale run bench run moved aside: the folder (key) it was in
+
+    @property
+    def in_tables(self) -> bool:
+        """A finished run of the sweep's current settings."""
+        return self.status == "finished"
 
     @property
     def variant(self) -> str:
@@ -78,15 +99,41 @@ class RunRecord:
         return self.env.removesuffix("-ET") if "scheme" in self.axes else self.env
 
 
+def _sweep_grid(sweep_dir: Path) -> dict[str, dict[str, Any]]:
+    """The jobs of the sweep's last ``bench run`` (its ``grid.json``) by run folder: what each run should have
+    recorded. ``{}`` without one (loose runs) or for an unreadable one."""
+    path = sweep_dir / "grid.json"
+    try:
+        jobs = json.loads(path.read_text()) if path.exists() else []
+        return {Job(**job).key: job for job in jobs}
+    except (ValueError, TypeError):  # damaged, or written by another version: no settings to compare against
+        return {}
+
+
+def _stale_record(run_dir: Path) -> dict[str, tuple[Any, Any]] | None:
+    """What differed, from the ``stale.json`` bench run wrote when it moved the run aside; None without one."""
+    try:
+        differs = read_json(run_dir / STALE_FILE)["differs"]
+        return {k: (v["recorded"], v["asked"]) for k, v in differs.items()}
+    except (OSError, DamagedFileError, KeyError, TypeError):
+        return None
+
+
 def collect_runs(sweep_dir: str | Path) -> list[RunRecord]:
     """Every run under ``sweep_dir``: those the harness launched (``job.json``) and loose recipe runs
-    (a ``results.json`` alone counts as the base variant)."""
+    (a ``results.json`` alone counts as the base variant).
+
+    A run is ``stale`` (left out of the tables, with the settings that differ) when ``bench run`` moved it aside
+    (``<run>.stale-<n>/``), or when its recorded settings differ from those the sweep's ``grid.json`` asks."""
     sweep_dir = Path(sweep_dir)
     if not sweep_dir.is_dir():
         raise FileNotFoundError(f"no sweep folder {sweep_dir}")
+    grid = _sweep_grid(sweep_dir)
     records = []
     dirs = {p.parent for p in sweep_dir.rglob(JOB_FILE)} | {p.parent for p in sweep_dir.rglob("results.json")}
     for run_dir in sorted(dirs):
+        key = run_dir.relative_to(sweep_dir).as_posix()
+        moved = STALE_DIR.match(run_dir.name)
         job_path, results_path = run_dir / JOB_FILE, run_dir / "results.json"
         try:
             record = read_json(job_path) if job_path.exists() else None
@@ -94,8 +141,9 @@ def collect_runs(sweep_dir: str | Path) -> list[RunRecord]:
         except DamagedFileError as exc:  # reported as damaged, named; the other runs go on
             parts = run_dir.relative_to(sweep_dir).parts
             algo, env = (parts + ("?", "?"))[:2]
-            seed = parts[-1].removeprefix("seed") if parts else ""
-            records.append(RunRecord(algo, env, int(seed) if seed.isdigit() else -1, {}, "damaged", None, str(exc), run_dir))
+            seed = (moved["name"] if moved else parts[-1] if parts else "").removeprefix("seed")
+            records.append(RunRecord(algo, env, int(seed) if seed.isdigit() else -1, {}, "damaged", None, str(exc),
+                                     run_dir, key))
             continue
         if record:
             job = record["job"]
@@ -105,7 +153,16 @@ def collect_runs(sweep_dir: str | Path) -> list[RunRecord]:
         else:
             algo, env, seed, axes = results.algorithm, results.env, results.seed, {}
             status, error = results.status, results.error
-        records.append(RunRecord(algo, env, seed, axes, status, results, error, run_dir))
+        run = RunRecord(algo, env, seed, axes, status, results, error, run_dir, key)
+        original = (Path(key).parent / moved["name"]).as_posix() if moved else key
+        asked = grid.get(original)
+        differs = stale_settings(asked, results) if asked is not None and results is not None else {}
+        if moved:
+            run.status, run.moved_from = "stale", original
+            run.stale = _stale_record(run_dir) or differs
+        elif differs:
+            run.status, run.stale = "stale", differs
+        records.append(run)
     return records
 
 
@@ -145,15 +202,49 @@ def _steps_label(runs: list[RunRecord]) -> str:
     return "/".join(f"{s:,}" for s in steps)
 
 
+def run_metric(run: RunRecord, window: int) -> float:
+    """A run's final performance, over its finite episodes (:func:`~torchrl_mbrl.bench.metrics.finite_episodes`)."""
+    return final_performance(finite_episodes(run.results), window)
+
+
+def _differing_keys(configs: list[dict[str, Any]], skip: set[str]) -> list[str]:
+    """The settings whose value is not the same in every one of ``configs`` (in the first config's key order)."""
+    keys = list(dict.fromkeys(k for c in configs for k in c if k not in skip))
+    return [k for k in keys if len({json.dumps(c.get(k), sort_keys=True, default=str) for c in configs}) > 1]
+
+
 class _Group:
-    """Finished runs of one (algorithm, env, variant): the final performance over seeds."""
+    """Finished runs of one (algorithm, env, variant), one per seed: the final performance over seeds, with
+    the seeds that have non-finite episodes, those without a metric, and the settings the runs do not share."""
 
     def __init__(self, runs: list[RunRecord], window: int):
-        self.runs = [r for r in runs if r.status == "finished"]
-        self.mean, self.std, self.n = mean_std([final_performance(r.results, window) for r in self.runs])
+        self.runs = [r for r in runs if r.in_tables]
+        self.mean, self.std, self.n, left_out = mean_std([run_metric(r, window) for r in self.runs])
+        self.no_metric = [self.runs[i] for i in left_out]
+        self.nonfinite = [r for r in self.runs if nonfinite_episodes(r.results)]
+        self.mixed = _differing_keys([r.results.config for r in self.runs], PER_RUN)
 
     def cell(self) -> str:
-        return _cell(self.mean, self.std)
+        notes = []
+        if self.nonfinite:
+            notes.append(f"{len(self.nonfinite)} of {len(self.runs)} seeds with non-finite episodes")
+        if self.no_metric:
+            notes.append(f"{len(self.no_metric)} of {len(self.runs)} seeds without a metric")
+        if self.mixed:
+            notes.append(f"mixed settings: {', '.join(self.mixed)}")
+        return _cell(self.mean, self.std) + (f" [{'; '.join(notes)}]" if notes else "")
+
+    def csv(self) -> list[Any]:
+        """The columns :data:`HEALTH` of the CSV tables."""
+        return [len(self.nonfinite), len(self.no_metric), " ".join(self.mixed)]
+
+
+CELL_NOTES = ("In square brackets after a cell: how many of its seeds have non-finite episodes (their metric is the "
+              "mean of their finite episodes) or no metric at all (left out of the mean), and the settings its runs "
+              "do not share; report.md names each run.")
+#: the CSV columns after each table's own: how many seeds had non-finite episodes, how many no metric at all
+#: (counted in ``seeds``, not in the mean), and the settings its runs do not share
+HEALTH = ["seeds_nonfinite", "seeds_without_metric", "mixed_settings"]
 
 
 def _groups(records: list[RunRecord], window: int, keep) -> dict[tuple[str, str, str], _Group]:
@@ -185,19 +276,19 @@ def table1(records: list[RunRecord], window: int):
                 g = groups.get((algo, env, "base"))
                 published = paper.get(algo, {}).get(env)
                 row.append((g.cell() if g else "") + _paper_cell(published))
-                if g and g.n:
-                    csv_rows.append([algo, env, g.mean, g.std, g.n, _steps_label(g.runs),
-                                     *(published if published else ["", ""])])
+                if g and g.runs:
+                    csv_rows.append([algo, env, g.mean, g.std, len(g.runs), _steps_label(g.runs),
+                                     *(published if published else ["", ""]), *g.csv()])
             rows.append(row)
         tables.append(_markdown(["algorithm", *envs], rows))
     text = (f"Final performance: mean ± std over seeds of the mean return of the episodes ending in the last "
             f"{window:,} env steps (the last half of shorter runs); in brackets the paper's Table 1 (200k steps, "
-            f"4 seeds).\n\n" + "\n\n".join(tables))
-    return text, ["algorithm", "env", "mean", "std", "seeds", "total_steps", "paper_mean", "paper_std"], csv_rows
+            f"4 seeds). {CELL_NOTES}\n\n" + "\n\n".join(tables))
+    return text, ["algorithm", "env", "mean", "std", "seeds", "total_steps", "paper_mean", "paper_std", *HEALTH], csv_rows
 
 
 def noise_table(records: list[RunRecord], window: int):
-    noisy = [r for r in records if r.axes and set(r.axes) <= set(NOISE_KEYS)]
+    noisy = [r for r in records if r.axes and set(r.axes) <= set(NOISE_KEYS) and r.status != "stale"]
     if not noisy:
         return None
     groups = _groups(records, window, lambda r: not r.axes or set(r.axes) <= set(NOISE_KEYS))
@@ -216,17 +307,17 @@ def noise_table(records: list[RunRecord], window: int):
                 g = groups.get((algo, env, variant))
                 published = paper.get(algo, {}).get(env, {}).get("clean" if variant == "base" else variant)
                 row.append((g.cell() if g else "") + _paper_cell(published))
-                if g and g.n:
-                    csv_rows.append([algo, env, variant, g.mean, g.std, g.n, *(published or ["", ""])])
+                if g and g.runs:
+                    csv_rows.append([algo, env, variant, g.mean, g.std, len(g.runs), *(published or ["", ""]), *g.csv()])
             rows.append(row)
         sections.append(f"### {env}\n\n" + _markdown(["algorithm", *("clean" if v == "base" else v for v in variants)], rows))
     text = ("Noisy environments: final performance with observation noise sigma_o or action noise sigma_a; in "
-            "brackets the paper's (appendix tables, where it reports the env).\n\n" + "\n\n".join(sections))
-    return text, ["algorithm", "env", "variant", "mean", "std", "seeds", "paper_mean", "paper_std"], csv_rows
+            f"brackets the paper's (appendix tables, where it reports the env). {CELL_NOTES}\n\n" + "\n\n".join(sections))
+    return text, ["algorithm", "env", "variant", "mean", "std", "seeds", "paper_mean", "paper_std", *HEALTH], csv_rows
 
 
 def hyperparameter_table(records: list[RunRecord], window: int):
-    swept = [r for r in records if r.axes and not set(r.axes) & {*NOISE_KEYS, "scheme"}]
+    swept = [r for r in records if r.axes and not set(r.axes) & {*NOISE_KEYS, "scheme"} and r.status != "stale"]
     if not swept:
         return None
     groups = _groups(records, window, lambda r: r in swept)
@@ -242,7 +333,7 @@ def hyperparameter_table(records: list[RunRecord], window: int):
 
             for point in map(dict, points):
                 g = groups[(algo, env, variant_name(point))]
-                csv_rows.append([algo, env, *(point.get(k, "") for k in keys), g.mean, g.std, g.n])
+                csv_rows.append([algo, env, *(point.get(k, "") for k in keys), g.mean, g.std, len(g.runs), *g.csv()])
             point_keys = [k for k, _ in points[0]]
             if len(point_keys) == 2:  # a grid: first key down, second across
                 down, across = point_keys
@@ -254,13 +345,13 @@ def hyperparameter_table(records: list[RunRecord], window: int):
                 table = _markdown([*point_keys, "final performance"], [[*(v for _, v in p), cell(dict(p))] for p in points])
             sections.append(f"### {display_name(algo)} on {env}\n\n{table}")
     text = ("Hyper-parameter grid (e.g. the planning-horizon study): final performance per setting. The paper shows "
-            "its planning-horizon grid as a figure, so there are no published values to set beside these.\n\n"
+            f"its planning-horizon grid as a figure, so there are no published values to set beside these. {CELL_NOTES}\n\n"
             + "\n\n".join(sections))
-    return text, ["algorithm", "env", *keys, "mean", "std", "seeds"], csv_rows
+    return text, ["algorithm", "env", *keys, "mean", "std", "seeds", *HEALTH], csv_rows
 
 
 def termination_table(records: list[RunRecord], window: int):
-    schemed = [r for r in records if set(r.axes) == {"scheme"}]
+    schemed = [r for r in records if set(r.axes) == {"scheme"} and r.status != "stale"]
     if not schemed:
         return None
     groups = _groups(records, window, lambda r: r in schemed)
@@ -274,16 +365,16 @@ def termination_table(records: list[RunRecord], window: int):
                 g = groups.get((algo, env, variant_name({"scheme": s})))
                 published = paper.get(algo, {}).get(env, {}).get(s)
                 row.append((g.cell() if g else "") + _paper_cell(published))
-                if g and g.n:
-                    csv_rows.append([algo, env, s, g.mean, g.std, g.n, *(published or ["", ""])])
+                if g and g.runs:
+                    csv_rows.append([algo, env, s, g.mean, g.std, len(g.runs), *(published or ["", ""]), *g.csv()])
             rows.append(row)
     legend = ("A: env never terminates, planning ignores termination; B: -ET env, planning scores the predicted next observation, whose alive bonus penalises termination; "
               "C: -ET env, planned rewards after a termination are zero; D: -ET env, planning ignores termination; "
               "E: C plus 100 env steps past the termination.")
     text = (f"Early termination: final performance per scheme ({legend}) In brackets the paper's (PETS-CEM: its "
             f"learned-dynamics table; GT-CEM/GT-RS: its ground-truth tables, read as A = no ET, D = ET-unaware, "
-            f"C = ET, E = ET with tau = 100).\n\n" + _markdown(["algorithm", "env", *schemes], rows))
-    return text, ["algorithm", "env", "scheme", "mean", "std", "seeds", "paper_mean", "paper_std"], csv_rows
+            f"C = ET, E = ET with tau = 100). {CELL_NOTES}\n\n" + _markdown(["algorithm", "env", *schemes], rows))
+    return text, ["algorithm", "env", "scheme", "mean", "std", "seeds", "paper_mean", "paper_std", *HEALTH], csv_rows
 
 
 def wall_clock_table(records: list[RunRecord]):
@@ -361,11 +452,13 @@ def write_curves(records: list[RunRecord], out: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    finished = [r for r in records if r.results is not None and r.results.episode_returns]
+    # every run of the sweep's settings with episodes (unfinished ones too, as far as they got); not stale ones
+    finished = [r for r in records if r.results is not None and r.results.episode_returns and r.status != "stale"]
     curves: dict[tuple[str, str, str], list[tuple[int, np.ndarray, np.ndarray]]] = {}
     for r in finished:
         steps, values = learning_curve(r.results)
-        curves.setdefault((r.algo, r.base_env, r.variant), []).append((r.seed, steps, values))
+        if len(steps):  # a run without a finite episode has no curve (report.md names it)
+            curves.setdefault((r.algo, r.base_env, r.variant), []).append((r.seed, steps, values))
     written = []
     for (algo, env, variant), seeds in curves.items():
         path = out / "curves" / algo / env / f"{variant}.csv"
@@ -408,23 +501,123 @@ BOOKKEEPING = {"env", "seed", "total_steps", "run_dir", "resume", "progress", "l
                "wandb_mode", "checkpoint_every"}
 
 
+def _rows(runs: list[RunRecord]) -> dict[tuple[str, str, str], list[RunRecord]]:
+    rows: dict[tuple[str, str, str], list[RunRecord]] = {}
+    for r in runs:
+        rows.setdefault((r.algo, r.base_env, r.variant), []).append(r)
+    return rows
+
+
+def _value(value: Any) -> str:
+    return json.dumps(value, default=str) if isinstance(value, (list, dict)) else str(value)
+
+
 def _settings_section(records: list[RunRecord]) -> str:
-    """Per recipe, the settings every one of its runs changed from the recipe's config."""
+    """Per recipe, the settings every one of its runs changed from the recipe's config, and the names of those
+    its runs do not share: between rows (grid points, per-env defaults) and within a row (mixed in one mean,
+    detailed by :func:`_mixed_section`). Stale and damaged runs are not among them."""
     try:
         recipes = find_recipes()
     except ValueError:
         return ""
+    runs = [r for r in records if r.results is not None and r.status != "stale"]
     lines = []
-    for algo in _algo_order({r.algo for r in records}):
-        configs = [r.results.config for r in records if r.algo == algo and r.results is not None]
+    for algo in _algo_order({r.algo for r in runs}):
+        mine = [r for r in runs if r.algo == algo]
+        configs = [r.results.config for r in mine]
         if algo not in recipes or not configs:
             continue
         defaults = recipes[algo].defaults()
         changed = {k: v for k, v in configs[0].items() if k not in BOOKKEEPING and k in defaults and v != defaults[k]
                    and all(c.get(k) == v for c in configs)}
-        if changed:
-            lines.append(f"- {display_name(algo)}: " + " ".join(f"{k}={v}" for k, v in changed.items()))
-    return ("Settings beyond the recipes' defaults (shared by all runs of a recipe):\n\n" + "\n".join(lines)) if lines else ""
+        differing = _differing_keys(configs, BOOKKEEPING)
+        within = list(dict.fromkeys(k for row in _rows([r for r in mine if r.in_tables]).values()
+                                    for k in _differing_keys([r.results.config for r in row], PER_RUN)))
+        between = [k for k in differing if k not in within]
+        parts = [" ".join(f"{k}={_value(v)}" for k, v in changed.items())] if changed else []
+        if between:
+            parts.append(f"differing between rows: {', '.join(between)}")
+        if within:
+            parts.append(f"differing between the runs of one row (see below): {', '.join(within)}")
+        if parts:
+            lines.append(f"- {display_name(algo)}: " + "; ".join(parts))
+    return ("Settings beyond the recipes' defaults (shared by all runs of a recipe), and the settings its runs do "
+            "not share:\n\n" + "\n".join(lines)) if lines else ""
+
+
+def _mixed_section(records: list[RunRecord]) -> str:
+    """The rows whose runs (averaged in one cell) differ in a setting, each run with its value."""
+    lines = []
+    for (algo, env, variant), runs in _rows([r for r in records if r.in_tables]).items():
+        for key in _differing_keys([r.results.config for r in runs], PER_RUN):
+            values = ", ".join(f"{_value(r.results.config.get(key))} (`{r.key}`)" for r in runs)
+            lines.append(f"- {display_name(algo)} {env} {variant}: {key} {values}")
+    if not lines:
+        return ""
+    return ("Rows mixing settings (their runs are averaged together though a setting differs; rerun the runs of "
+            "the other settings, or give each setting its own sweep):\n\n" + "\n".join(lines))
+
+
+def _stale_section(records: list[RunRecord]) -> str:
+    stale = [r for r in records if r.status == "stale"]
+    if not stale:
+        return ""
+    lines = []
+    for r in stale:
+        differs = describe_settings(r.stale, "in the sweep") if r.stale else "settings other than the sweep's"
+        where = (f" (moved aside by `bench run`; `{r.moved_from}` holds the run at the sweep's settings)"
+                 if r.moved_from else " (`bench run` moves it aside and runs it again)")
+        lines.append(f"- `{r.key}`{where}: {differs}")
+    return ("Stale runs (left out of the tables and curves: their recorded settings are not the ones the sweep "
+            "asks for):\n\n" + "\n".join(lines))
+
+
+def _episode_list(episodes: list[tuple[str, int, int]]) -> str:
+    """``episode_returns[3] (ending at env step 800), episode_returns[5..9] (ending at env steps 1,200..2,000)``:
+    consecutive episodes of one field as a range."""
+    spans: list[list] = []  # [field, first index, last index, first step, last step]
+    for name, i, step in episodes:
+        if spans and spans[-1][0] == name and spans[-1][2] == i - 1:
+            spans[-1][2], spans[-1][4] = i, step
+        else:
+            spans.append([name, i, i, step, step])
+    return ", ".join(f"{name}[{a}] (ending at env step {sa:,})" if a == b else
+                     f"{name}[{a}..{b}] (ending at env steps {sa:,}..{sb:,})" for name, a, b, sa, sb in spans)
+
+
+def _nonfinite_section(records: list[RunRecord], window: int) -> str:
+    """Every run (of the sweep's settings) with non-finite episode returns, each named with its episodes and what
+    its metric is computed from; then the finished runs that have no metric at all (no finished episode)."""
+    lines, without = [], []
+    for r in records:
+        if r.results is None or r.status == "stale":
+            continue
+        episodes = nonfinite_episodes(r.results)
+        named = {f"{name}[{i}]" for name, i, _ in episodes}
+        other = [n for n in (getattr(r.results, "nonfinite", None) or []) if n not in named]  # as saved, e.g. a metric
+        metric = run_metric(r, window)
+        stream = {"train": "training", "eval": "evaluation"}.get(r.results.metric_stream, r.results.metric_stream)
+        if not episodes and not other:
+            if r.in_tables and not math.isfinite(metric):
+                without.append(f"- `{r.key}`: no finished {stream} episode in its {r.results.env_steps:,} env steps")
+            continue
+        text = _episode_list(episodes)
+        if other:
+            text += ("; " if text else "") + "non-finite when saved: " + ", ".join(other)
+        finite, total = len(finite_episodes(r.results).metric_episodes()[1]), len(r.results.metric_episodes()[1])
+        if math.isfinite(metric):
+            outcome = f"metric {metric:.1f}, over its finite episodes ({finite} of its {total} {stream} episodes)"
+        else:
+            outcome = (f"none of its {total} {stream} episodes is finite: no metric (counted in its row's seeds, not "
+                       f"in the mean)")
+        lines.append(f"- `{r.key}` ({display_name(r.algo)} {r.env} {r.variant}, seed {r.seed}, {r.status}): {text}; {outcome}")
+    sections = []
+    if lines:
+        sections.append(f"Runs with non-finite episodes ({len(lines)}; a NaN or inf return, written null in "
+                        f"results.json; each run's metric is the mean of its finite episodes):\n\n" + "\n".join(lines))
+    if without:
+        sections.append("Runs without a metric (counted in their row's seeds, not in the mean):\n\n" + "\n".join(without))
+    return "\n\n".join(sections)
 
 
 def _status_section(records: list[RunRecord]) -> str:
@@ -437,7 +630,7 @@ def _status_section(records: list[RunRecord]) -> str:
     failed = [r for r in records if r.status == "failed"]
     if failed:
         lines.append("\nFailed runs:\n")
-        lines += [f"- `{r.run_dir.name}` {r.algo} {r.env} {r.variant}: {error_line(r.error)}" for r in failed]
+        lines += [f"- `{r.key}` {r.algo} {r.env} {r.variant}: {error_line(r.error)}" for r in failed]
     damaged = [r for r in records if r.status == "damaged"]
     if damaged:
         lines.append("\nDamaged runs (left out of the tables):\n")
@@ -456,9 +649,10 @@ def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, window
     out = Path(out) if out is not None else Path(sweep_dir) / "report"
     out.mkdir(parents=True, exist_ok=True)
     sections = [f"# Benchmark report: {Path(sweep_dir).name}\n\n{_status_section(records)}"]
-    settings = _settings_section(records)
-    if settings:
-        sections.append(settings)
+    for section in (_stale_section(records), _nonfinite_section(records, window), _settings_section(records),
+                    _mixed_section(records)):
+        if section:
+            sections.append(section)
     tables = {
         "table1": ("Final performance", table1(records, window)),
         "noise": ("Noisy environments", noise_table(records, window)),

@@ -1,10 +1,15 @@
 """Running a sweep: expand the grid, skip what is finished, launch the rest, record every outcome.
 
+A run that recorded other settings than the sweep now asks for is stale (``jobs.stale_settings``): it is moved
+aside to ``<run>.stale-<n>/`` and run again, never reused and never averaged with the others.
+
     out/name/sweep.yaml                    the sweep's settings (rewritten at each start)
     out/name/grid.json                     every job of the grid
     out/name/<algo>/<env>/<variant>/seed<k>/
         results.json, checkpoint.pt, logs/  the recipe's (torchrl_mbrl.record.Run)
         job.json, job.log                  the harness's: status, attempts, exit status, error; the output
+    out/name/<algo>/<env>/<variant>/seed<k>.stale-<n>/
+        ... and stale.json                 a stale run's files, as they were, and what differed
 """
 from __future__ import annotations
 
@@ -18,7 +23,7 @@ from tqdm.auto import tqdm
 
 from torchrl_mbrl.bench.config import SweepConfig
 from torchrl_mbrl.bench.grid import Job, check_job_settings, expand_grid
-from torchrl_mbrl.bench.jobs import damaged_file, error_line, job_status, mark_finished
+from torchrl_mbrl.bench.jobs import damaged_file, describe_settings, error_line, job_status, mark_finished, stale_run
 from torchrl_mbrl.bench.launchers import launch
 
 __all__ = ["SweepSummary", "run_sweep"]
@@ -36,14 +41,17 @@ class SweepSummary:
     interrupted: list[str] = field(default_factory=list)  # killed by a signal: the next call resumes them
     not_run: list[str] = field(default_factory=list)  # failed earlier and retry_failed=false
     damaged: dict[str, str] = field(default_factory=dict)  # key -> which file cannot be read (not run)
+    stale: dict[str, str] = field(default_factory=dict)  # key -> the settings that differed (moved aside, run again)
 
     def __str__(self) -> str:
         lines = [f"{len(self.finished)} finished, {len(self.skipped)} already finished, {len(self.failed)} failed"
                  + (f", {len(self.interrupted)} interrupted" if self.interrupted else "")
                  + (f", {len(self.not_run)} failed earlier (not retried)" if self.not_run else "")
-                 + (f", {len(self.damaged)} damaged (not run)" if self.damaged else "")]
+                 + (f", {len(self.damaged)} damaged (not run)" if self.damaged else "")
+                 + (f", {len(self.stale)} stale (moved aside, run again)" if self.stale else "")]
         lines += [f"FAILED {key}: {error_line(error)}" for key, error in self.failed.items()]
         lines += [f"DAMAGED {key}: {message}" for key, message in self.damaged.items()]
+        lines += [f"STALE {key}: {message}" for key, message in self.stale.items()]
         return "\n".join(lines)
 
 
@@ -51,7 +59,8 @@ def run_sweep(config: SweepConfig) -> SweepSummary:
     """Run every unfinished job of ``config`` (validated) and return what happened; a failing job is recorded
     in its ``job.json`` and the sweep goes on."""
     jobs = expand_grid(config)
-    check_job_settings(config, jobs)  # every run's settings, by its recipe's schema, before any runs
+    # every run's settings, by its recipe's schema, before any runs; each job's config (what its results record)
+    check_job_settings(config, jobs)
     sweep_dir = config.sweep_dir
     summary = SweepSummary()
     todo: list[Job] = []
@@ -61,6 +70,10 @@ def run_sweep(config: SweepConfig) -> SweepSummary:
             summary.skipped.append(job.key)
             if not config.dry_run:
                 mark_finished(job.to_dict())
+        elif status == "stale":  # another run's settings: kept aside by run_job, and this job run afresh
+            summary.stale[job.key] = f"recorded {describe_settings(stale_run(job.to_dict()))}"
+            log.warning("run %s is stale: %s", job.key, summary.stale[job.key])
+            todo.append(job)
         elif status == "failed" and not config.retry_failed:
             summary.not_run.append(job.key)
         elif status == "damaged":  # the other runs go on; this one waits for the user
@@ -84,6 +97,8 @@ def run_sweep(config: SweepConfig) -> SweepSummary:
 
     def on_done(record: dict) -> None:
         key = by_dir[record["job"]["run_dir"]]
+        if key in summary.stale and record.get("replaced"):
+            summary.stale[key] += f"; the old run is in {record['replaced']['moved_to']}"
         if record["status"] == "finished":
             summary.finished.append(key)
         elif record["status"] == "interrupted":

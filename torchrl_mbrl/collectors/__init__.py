@@ -2,7 +2,8 @@
 from __future__ import annotations
 
 from torchrl_mbrl.collectors.imagined import (
-    MEMBER_MODES, BufferStartSampler, ImaginedCollector, InitialStateSampler, MemberMode,
+    MEMBER_MODES, BufferStartSampler, ImaginedCollector, InitialStateSampler, MemberMode, drop_nonfinite_rollouts,
 )
 
-__all__ = ["MEMBER_MODES", "BufferStartSampler", "ImaginedCollector", "InitialStateSampler", "MemberMode"]
+__all__ = ["MEMBER_MODES", "BufferStartSampler", "ImaginedCollector", "InitialStateSampler", "MemberMode",
+           "drop_nonfinite_rollouts"]

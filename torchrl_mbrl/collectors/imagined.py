@@ -9,7 +9,8 @@ only at the end, of batch ``(N, H)``, time last, like a batched collector's::
     ("next", observation | reward | done | terminated | truncated | step_count)
 
 so TorchRL's value estimators (``GAE``) and :class:`~torchrl_mbrl.objectives.TRPOLoss` consume it unchanged.
-``("next", "truncated")`` is set at the last step of every rollout.
+``("next", "truncated")`` is set at the last step of every rollout. :func:`drop_nonfinite_rollouts` takes out
+the rollouts a model made non-finite before a learner sees them.
 """
 from __future__ import annotations
 
@@ -31,9 +32,15 @@ from torchrl.modules import IndependentNormal
 
 from torchrl_mbrl.envs.definition import EnvDefinition, require_definition
 from torchrl_mbrl.envs.imagined import ImaginedEnv, _plain_positional
+from torchrl_mbrl.finite import NonFiniteError, nonfinite_tensors
 from torchrl_mbrl.modules.actors import gaussian_log_prob, gaussian_network
 
-__all__ = ["MEMBER_MODES", "BufferStartSampler", "ImaginedCollector", "InitialStateSampler", "MemberMode"]
+__all__ = [
+    "MEMBER_MODES", "BufferStartSampler", "ImaginedCollector", "InitialStateSampler", "MemberMode",
+    "drop_nonfinite_rollouts",
+]
+
+ROLLOUT_KEYS: tuple[NestedKey, ...] = ("observation", "action", ("next", "observation"), ("next", "reward"))
 
 MemberMode = Literal["shared_per_step", "per_step", "per_rollout", "model"]
 MEMBER_MODES: tuple[str, ...] = get_args(MemberMode)
@@ -396,3 +403,70 @@ class ImaginedCollector:
         self.generator.set_state(state["generator"])
         if "start_sampler" in state:
             self.start_sampler.load_state_dict(state["start_sampler"])
+
+
+def drop_nonfinite_rollouts(
+    batch: TensorDictBase,
+    *,
+    phase: str,
+    model: torch.nn.Module | None = None,
+    groups: int = 1,
+    group_name: str = "group",
+    keys: tuple[NestedKey, ...] = ROLLOUT_KEYS,
+) -> tuple[TensorDictBase, int]:
+    """``batch`` (``(N, H)``, rollouts first) without the rollouts that hold a NaN or inf in any of ``keys`` at
+    any step, and how many rollouts were dropped: the imagined counterpart of
+    :func:`~torchrl_mbrl.trainers.drop_nonfinite`. A model that predicts one non-finite step makes the rest of
+    that rollout non-finite (and, through GAE, a baseline fit or a value net, every later update), so the
+    whole rollout goes, as the planners rank a NaN candidate lowest.
+
+    With ``groups=K`` the rows are K contiguous groups of ``N / K`` (MB-MPO's tasks); each group keeps its
+    first ``m`` finite rollouts, ``m`` the fewest finite rollouts of any group, so the result still splits
+    into K equal groups (the count then includes the finite rollouts cut to keep the groups equal).
+
+    Args:
+        batch: imagined rollouts, ``(N, H)``.
+        phase: where the run is, for the error (``"ME-TRPO policy phase"``).
+        model: the model that imagined them, named in the error (and its non-finite weights, if any).
+        groups: K, the contiguous groups of rows that must stay equal in size.
+        group_name: what a group is, for the error (``"task"``).
+        keys: the entries checked (those present).
+
+    Raises:
+        NonFiniteError: every rollout (of some group) is non-finite: nothing is left to learn from.
+
+    Examples:
+        >>> td = TensorDict(observation=torch.zeros(4, 5, 1), batch_size=[4, 5])
+        >>> td["observation"][1, 3] = float("nan")
+        >>> kept, dropped = drop_nonfinite_rollouts(td, phase="example")
+        >>> kept.shape, dropped
+        (torch.Size([3, 5]), 1)
+        >>> kept, dropped = drop_nonfinite_rollouts(td, phase="example", groups=2)  # 2 groups of 2 rows
+        >>> kept.shape, dropped  # the NaN rollout, and one finite rollout of the other group
+        (torch.Size([2, 5]), 2)
+    """
+    n = batch.batch_size[0]
+    if groups < 1 or n % groups:
+        raise ValueError(f"groups={groups} must divide the {n} rollouts")
+    values = [v for v in (batch.get(key, None) for key in keys) if v is not None]
+    finite = torch.ones(n, dtype=torch.bool, device=values[0].device if values else batch.device)
+    for value in values:
+        finite &= torch.isfinite(value.reshape(n, -1)).all(-1)
+    if bool(finite.all()):
+        return batch, 0
+    per_group = finite.reshape(groups, -1)
+    kept_per_group = int(per_group.sum(-1).min())
+    if kept_per_group == 0:
+        worst = int(per_group.sum(-1).argmin())
+        where = f"all {n} imagined rollouts" if groups == 1 else \
+            f"all {n // groups} imagined rollouts of {group_name} {worst} (of {groups})"
+        name = "the model" if model is None else f"the model ({type(model).__name__})"
+        broken = nonfinite_tensors(model) if model is not None else []
+        weights = f"; its weights are non-finite ({', '.join(broken[:4])})" if broken else ""
+        checked = ", ".join(".".join(key) if isinstance(key, tuple) else key for key in keys)
+        raise NonFiniteError(f"{phase}: {where} hold a NaN or inf (in {checked}): {name} predicts non-finite "
+                             f"values{weights}")
+    # the first kept_per_group finite rows of each group, in their order
+    rank = per_group.cumsum(-1) * per_group  # 1.. for the finite rows, 0 for the others
+    keep = ((rank >= 1) & (rank <= kept_per_group)).reshape(n)
+    return batch[keep], n - groups * kept_per_group

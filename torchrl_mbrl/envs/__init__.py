@@ -19,6 +19,7 @@ from torchrl_mbrl.envs.transforms import (
     ObservationNoise,
     add_noise,
     env_state_dict,
+    episode_tensordict,
     load_env_state_dict,
 )
 
@@ -46,6 +47,7 @@ __all__ = [
     "TerminationHandling",
     "add_noise",
     "env_state_dict",
+    "episode_tensordict",
     "linearize",
     "load_env_state_dict",
     "quadratize_reward",

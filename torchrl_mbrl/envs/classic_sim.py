@@ -40,6 +40,15 @@ class ClassicSimulator:
         self.state = self.dynamics.step(self.state, np.asarray(action, dtype=np.float64), np)
         return self.dynamics.observe(self.state, np)
 
+    def state_dict(self) -> dict:
+        """The live episode's physical state (a float64 tensor, bit for bit), or ``None`` before a reset."""
+        return {"state": None if self.state is None else torch.from_numpy(self.state.copy())}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` saved: the next :meth:`step` continues that episode."""
+        saved = state["state"]
+        self.state = None if saved is None else saved.detach().cpu().numpy().astype(np.float64, copy=True)
+
     def predict(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         d = self.dynamics
         return d.observe(d.step(d.state_from_obs(observation, torch), action, torch), torch)

@@ -27,6 +27,10 @@ class Simulator(Protocol):
     ``reset``/``step`` drive a single live episode (numpy, float64 internally). ``predict`` is the batched
     ground-truth model: next observations from observations and actions, with the state rebuilt from each
     observation as MBBL's ground-truth planners did.
+
+    A simulator may also have ``state_dict()`` / ``load_state_dict(state)`` (plain data: the full physical state
+    of the live episode): a run checkpointed in the middle of an episode then resumes that episode (see
+    :func:`~torchrl_mbrl.envs.env_state_dict`); without them a resumed run starts a new one.
     """
 
     def reset(self, rng: np.random.Generator) -> np.ndarray:

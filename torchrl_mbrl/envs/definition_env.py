@@ -114,6 +114,25 @@ class DefinitionEnv(EnvBase):
 
     def set_extra_state(self, state: dict) -> None:
         self._rng.bit_generator.state = state["rng"]
+        self._rng_before_reset = None  # this env's own reset is not the one a state saved now should replay
+
+    # The episode in progress, apart from the RNG (see env_state_dict): only mid-episode, because a state
+    # saved at an episode start (or end) restarts with a reset, which the RNG rule above replays.
+    @property
+    def episode_in_progress(self) -> bool:
+        """Whether an episode is in progress (stepped, not done) that a state saved now continues: never for a
+        simulator that cannot save its state (no ``state_dict``/``load_state_dict``)."""
+        sim = self.simulator
+        return self.episode.in_progress and hasattr(sim, "state_dict") and hasattr(sim, "load_state_dict")
+
+    def episode_state_dict(self) -> dict | None:
+        """The live episode (:meth:`Episode.state_dict`) if :attr:`episode_in_progress`, else ``None``."""
+        return self.episode.state_dict() if self.episode_in_progress else None
+
+    def load_episode_state_dict(self, state: dict) -> None:
+        """Continue the episode :meth:`episode_state_dict` saved: the next step (from the observation the agent
+        saw then, see :func:`~torchrl_mbrl.envs.transforms.episode_tensordict`) equals the original's."""
+        self.episode.load_state_dict(state)
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         self.episode.close()

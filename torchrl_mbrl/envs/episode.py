@@ -7,6 +7,7 @@ the termination rule, its grace period and the horizon live here once.
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from torchrl_mbrl.envs.definition import EnvDefinition, require_definition
 
@@ -66,6 +67,12 @@ class Episode:
         self.t = 0
         self._terminated_at: int | None = None  # the step at which the termination rule first fired
         self._terminal_run = 0  # terminal observations in a row, up to now
+        self.done = False  # the last step ended the episode (terminated or truncated)
+
+    @property
+    def in_progress(self) -> bool:
+        """Whether an episode has taken at least one step and not ended: a state saved now resumes it."""
+        return self.t > 0 and not self.done
 
     def reset(self, rng: np.random.Generator) -> np.ndarray:
         """Start an episode from the definition's initial-state distribution; the float32 observation."""
@@ -73,6 +80,7 @@ class Episode:
         self.t = 0
         self._terminated_at = None
         self._terminal_run = 0
+        self.done = False
         return self.observation
 
     def step(self, action: np.ndarray, observation: np.ndarray | None = None) -> tuple[np.ndarray, float, bool, bool]:
@@ -100,7 +108,38 @@ class Episode:
             terminated = self._terminal_run > self.termination_grace
         else:
             terminated = self._terminated_at is not None and self.t - self._terminated_at >= self.termination_grace
-        return self.observation, reward, terminated, self.t >= self.horizon
+        truncated = self.t >= self.horizon
+        self.done = terminated or truncated
+        return self.observation, reward, terminated, truncated
+
+    # The live episode as plain data (ints, tensors, dicts: it reads back with torch.load(weights_only=True)):
+    # loaded into an Episode of the same definition and options, its next steps equal the original's bit for bit.
+    def state_dict(self) -> dict:
+        """The episode's counters, termination bookkeeping, last observation and full simulator state."""
+        return {
+            "env": self.definition.name,
+            "t": self.t,
+            "terminated_at": self._terminated_at,
+            "terminal_run": self._terminal_run,
+            "done": self.done,
+            "observation": None if self.observation is None else torch.from_numpy(self.observation.copy()),
+            "simulator": self.simulator.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` saved; the next :meth:`step` continues that episode.
+
+        Raises:
+            ValueError: the state is an episode of another environment.
+        """
+        if state["env"] != self.definition.name:
+            raise ValueError(f"the saved episode is of {state['env']}, this env is {self.definition.name}: "
+                             "load it into an env of the same name")
+        self.simulator.load_state_dict(state["simulator"])
+        observation = state["observation"]
+        self.observation = None if observation is None else observation.detach().cpu().numpy().astype(np.float32)
+        self.t, self._terminal_run, self.done = int(state["t"]), int(state["terminal_run"]), bool(state["done"])
+        self._terminated_at = None if state["terminated_at"] is None else int(state["terminated_at"])
 
     def close(self) -> None:
         self.simulator.close()

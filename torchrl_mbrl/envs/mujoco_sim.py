@@ -232,6 +232,38 @@ class MujocoSimulator:
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
         return self._observe_live(self._fields_before)
 
+    # MuJoCo's integration state is everything mj_step reads (time, qpos, qvel, act, warm start, ctrl,
+    # applied forces, mocap, ...); derived fields are recomputed by the next step and observation. The
+    # previous step's fields are kept too: the fixed Swimmer's tip velocity differences against them.
+    _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+
+    def state_dict(self) -> dict:
+        """The live episode's full physical state, bit for bit, as plain tensors (``torch.load(weights_only=True)``
+        reads it back)."""
+        physics = np.empty(mujoco.mj_stateSize(self.model, self._STATE_SPEC.value))
+        mujoco.mj_getState(self.model, self.data, physics, self._STATE_SPEC.value)
+        before = None
+        if self.observation.needs_before and self._fields_before is not None:
+            before = {f: torch.from_numpy(v.copy()) for f, v in self._fields_before.items()}
+        return {"state_spec": int(self._STATE_SPEC.value), "physics": torch.from_numpy(physics),
+                "fields_before": before}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` saved: the next :meth:`step` continues that episode.
+
+        Raises:
+            ValueError: the state was saved from another model (or a MuJoCo version whose state layout differs).
+        """
+        spec, physics = int(state["state_spec"]), state["physics"].detach().cpu().numpy().astype(np.float64)
+        size = mujoco.mj_stateSize(self.model, spec)
+        if physics.shape != (size,):
+            raise ValueError(f"the saved MuJoCo state has {physics.size} values where this model's state (spec {spec}) "
+                             f"has {size}: it was saved from another environment or MuJoCo version")
+        mujoco.mj_resetData(self.model, self.data)  # clears what the state does not hold (derived fields)
+        mujoco.mj_setState(self.model, self.data, physics, spec)
+        before = state.get("fields_before")
+        self._fields_before = None if before is None else {f: v.numpy().copy() for f, v in before.items()}
+
     # ---- batched ground-truth model ------------------------------------------------------------------
     def predict_numpy(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         """Next observations ``(B, obs_dim)`` from observations ``(B, obs_dim)`` and actions ``(B, action_dim)``:

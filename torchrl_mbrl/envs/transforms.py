@@ -1,18 +1,27 @@
 """Observation and action noise, as in MBBL's noisy-environment study (sigma_o, sigma_a), for any TorchRL env;
-and the env state (RNG streams) that checkpoints carry."""
+and the env state that checkpoints carry (RNG streams and, mid-episode, the live episode)."""
 from __future__ import annotations
 
 from typing import Literal
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 from torchrl.envs.transforms import Transform
 
 from torchrl_mbrl.seeding import spawn_seeds
 
-__all__ = ["ActionNoise", "ObservationNoise", "NOISE_DISTRIBUTIONS", "add_noise", "check_noise", "env_state_dict", "load_env_state_dict"]
+__all__ = [
+    "ActionNoise",
+    "ObservationNoise",
+    "NOISE_DISTRIBUTIONS",
+    "add_noise",
+    "check_noise",
+    "env_state_dict",
+    "episode_tensordict",
+    "load_env_state_dict",
+]
 
 NOISE_DISTRIBUTIONS = ("uniform", "gaussian")
 NoiseDistribution = Literal["uniform", "gaussian"]
@@ -107,17 +116,24 @@ class ObservationNoise(Transform):
     ):
         super().__init__(in_keys=[observation_key], out_keys=[observation_key])
         self.noise = _Noise(sigma, distribution, seed)
+        # the noisy observation the last step returned (None since a reset): a resumed episode starts from it
+        self.last_observation: torch.Tensor | None = None
 
-    def get_extra_state(self) -> dict:  # the noise stream travels with state_dict() (checkpoint / resume)
-        return {"generator": self.noise.get_state()}
+    # the noise stream (and the observation the agent last saw) travel with state_dict() (checkpoint / resume)
+    def get_extra_state(self) -> dict:
+        return {"generator": self.noise.get_state(), "last_observation": self.last_observation}
 
     def set_extra_state(self, state: dict) -> None:
         self.noise.set_state(state["generator"])
+        self.last_observation = state.get("last_observation")  # absent from checkpoints before episode resume
 
     def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.noise.sample_like(obs)
+        noisy = self.noise.sample_like(obs)
+        self.last_observation = noisy.detach().clone()
+        return noisy
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        self.last_observation = None
         return tensordict_reset
 
 
@@ -157,18 +173,87 @@ def check_noise(*, obs_noise: float, action_noise: float, noise_distribution: st
 
 
 def env_state_dict(env: EnvBase) -> dict:
-    """The RNG streams of an env (its own ``state_dict()`` and, for a ``TransformedEnv``, its transforms'),
-    so a restored env draws the same initial states and noise as the original from that point on."""
+    """The state of an env that a checkpoint carries, as plain data (dicts, ints, tensors).
+
+    Entries:
+        ``"base"``: the base env's ``state_dict()``: its RNG streams (a :class:`~torchrl_mbrl.envs.DefinitionEnv`'s
+            reset RNG, as it was before the reset when saved at an episode start).
+        ``"transform"``: for a ``TransformedEnv``, its transforms' ``state_dict()`` (the noise generators, and
+            the noisy observation the agent last saw).
+        ``"episode"``: only while an episode is in progress (stepped, not done) in an env that can save it (the
+            suite's :class:`~torchrl_mbrl.envs.DefinitionEnv`): the live episode, simulator state included
+            (:meth:`~torchrl_mbrl.envs.Episode.state_dict`). Absent at an episode start or end, and for other
+            envs (Gymnasium, dm_control): a restored env then starts a new episode with a reset.
+
+    Loaded with :func:`load_env_state_dict`, a restored env draws the same initial states and noise as the
+    original from that point on and, with ``"episode"``, continues its episode bit for bit.
+    """
     base = env.base_env if isinstance(env, TransformedEnv) else env
     state = {"base": base.state_dict()}
     if isinstance(env, TransformedEnv):
         state["transform"] = env.transform.state_dict()
+    episode = base.episode_state_dict() if hasattr(base, "episode_state_dict") else None
+    if episode is not None:
+        state["episode"] = episode
     return state
 
 
-def load_env_state_dict(env: EnvBase, state: dict) -> None:
-    """Restore what :func:`env_state_dict` saved."""
+def load_env_state_dict(env: EnvBase, state: dict) -> bool:
+    """Restore what :func:`env_state_dict` saved; whether it held a live episode, now continued.
+
+    Without ``"episode"`` (a state saved at an episode start, from an env that cannot save its episode, or
+    written before episodes were saved) only the RNG streams are restored and the caller resets the env,
+    which replays the episode that was about to start. With it the env is mid-episode: step it from
+    :func:`episode_tensordict` (or the caller's own carried tensordict), not from a reset.
+
+    Raises:
+        ValueError: ``"episode"`` given to an env that cannot continue it, or an episode of another environment.
+    """
     base = env.base_env if isinstance(env, TransformedEnv) else env
+    if "episode" in state and not hasattr(base, "load_episode_state_dict"):
+        raise ValueError(f"the state holds a live episode but {type(base).__name__} cannot continue one; "
+                         "drop state['episode'] to start a new episode instead")
     base.load_state_dict(state["base"])
     if "transform" in state:
         env.transform.load_state_dict(state["transform"])
+    if "episode" not in state:
+        return False
+    base.load_episode_state_dict(state["episode"])
+    return True
+
+
+def episode_tensordict(env: EnvBase) -> TensorDictBase | None:
+    """The tensordict the live episode's next step starts from, as a reset returns it for a new one:
+    ``"observation"`` as the agent saw it (with its observation noise) and the done flags (all False);
+    ``None`` when no episode is in progress (reset the env instead).
+
+    Entries that other transforms keep in the tensordict (``StepCounter``'s ``step_count``, ``InitTracker``'s
+    ``is_init``) are not rebuilt: a caller with such transforms resumes from its own carried tensordict.
+
+    Examples:
+        >>> from torchrl_mbrl.suite import make_env
+        >>> env = make_env("Pendulum", seed=0, obs_noise=0.1)
+        >>> td = env.rollout(3)
+        >>> restored = make_env("Pendulum", seed=1, obs_noise=0.1)
+        >>> load_env_state_dict(restored, env_state_dict(env))
+        True
+        >>> bool((episode_tensordict(restored)["observation"] == td["next", "observation"][-1]).all())
+        True
+    """
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    if not getattr(base, "episode_in_progress", False):
+        return None
+    episode = base.episode
+    false = torch.zeros(1, dtype=torch.bool, device=base.device)
+    td = TensorDict(
+        {"observation": torch.as_tensor(episode.observation.copy(), device=base.device), "done": false,
+         "terminated": false.clone(), "truncated": false.clone()},
+        batch_size=base.batch_size, device=base.device,
+    )
+    if isinstance(env, TransformedEnv):
+        transforms = env.transform if isinstance(env.transform, Compose) else [env.transform]
+        for transform in transforms:  # an ObservationNoise (by duck type: doctests import this module anew)
+            seen = getattr(transform, "last_observation", None)
+            if seen is not None:
+                td.set(transform.in_keys[0], seen.clone().to(base.device))
+    return td

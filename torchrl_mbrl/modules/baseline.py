@@ -6,6 +6,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
+from torchrl_mbrl.finite import NonFiniteError
+
 __all__ = ["LinearFeatureBaseline"]
 
 
@@ -18,7 +20,9 @@ class LinearFeatureBaseline(TensorDictModuleBase):
     (it reads ``observation`` and ``step_count`` of the root and of ``"next"``). :meth:`fit` solves
     ``(Phi^T Phi + reg I) w = Phi^T y`` for the targets ``y`` (by default ``value_target``: GAE's
     advantages plus the baseline, which is what ME-TRPO's sampler fitted); if the solution is not finite the
-    regulariser is multiplied by 10, up to 5 times, as rllab did. Before the first fit it predicts 0.
+    regulariser is multiplied by 10, up to 5 times, as rllab did. Before the first fit it predicts 0. Features
+    or targets with a NaN or inf are refused (:class:`~torchrl_mbrl.finite.NonFiniteError`): no regulariser
+    makes such a system solvable, and the solver's own errors name nothing.
 
     Args:
         observation_dim: size of the observation.
@@ -92,7 +96,18 @@ class LinearFeatureBaseline(TensorDictModuleBase):
     def solve(phi: torch.Tensor, y: torch.Tensor, reg_coeff: float = 1e-5) -> torch.Tensor:
         """Ridge coefficients ``(..., F, 1)`` for features ``(..., M, F)`` and targets ``(..., M, 1)``, any
         leading (e.g. task) dimensions solved at once, in float64; the regulariser grows 10x, up to 5 times,
-        while a solution is not finite (rllab's rule)."""
+        while a solution is not finite (rllab's rule).
+
+        Raises:
+            NonFiniteError: a row of ``phi`` or ``y`` holds a NaN or inf (drop such rollouts before the fit:
+                :func:`~torchrl_mbrl.collectors.imagined.drop_nonfinite_rollouts`).
+        """
+        bad = ~(torch.isfinite(phi).all(-1) & torch.isfinite(y).all(-1))
+        if bool(bad.any()):  # MKL's lstsq fails on them with an internal assert that names nothing
+            raise NonFiniteError(
+                f"LinearFeatureBaseline fit: {int(bad.sum())} of {bad.numel()} rows hold a NaN or inf in their "
+                "features (the observations) or targets (the returns); drop the non-finite rollouts before the fit"
+            )
         phi, y = phi.double(), y.double()  # the normal equations are ill-conditioned in float32
         gram, moment = phi.transpose(-1, -2) @ phi, phi.transpose(-1, -2) @ y
         eye = torch.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)

@@ -12,7 +12,37 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["GaussianMixture", "NIWPrior"]
+__all__ = ["GaussianMixture", "NIWPrior", "checked_cholesky", "require_finite_samples"]
+
+
+def checked_cholesky(matrix: torch.Tensor, what: str, remedy: str) -> torch.Tensor:
+    """The lower Cholesky factor of ``matrix (..., D, D)``; where it fails, ``torch.linalg.LinAlgError`` names the
+    matrix (``what``), the batch entries that failed, and what to change (``remedy``).
+
+    Examples:
+        >>> checked_cholesky(torch.eye(2).expand(3, 2, 2), "the covariance", "raise the regularisation").shape
+        torch.Size([3, 2, 2])
+    """
+    chol, info = torch.linalg.cholesky_ex(matrix)
+    if bool(info.any()):
+        failed = info.flatten().nonzero().squeeze(-1).tolist()
+        where = f" at {', '.join(map(str, failed[:8]))}{', ...' if len(failed) > 8 else ''}" if info.ndim else ""
+        kind = "holds NaN or inf" if not bool(torch.isfinite(matrix).all()) else "is not positive definite"
+        raise torch.linalg.LinAlgError(f"{what} {kind}{where} (Cholesky failed): {remedy}")
+    return chol
+
+
+def require_finite_samples(where: str, **samples: torch.Tensor) -> None:
+    """Raise ``ValueError`` naming the samples (first dimension) and their first steps that hold a NaN or an inf,
+    for trajectories ``name=(N, T, ...)`` (or points ``(N, ...)``): one such entry makes every fit on them fail."""
+    for name, value in samples.items():
+        bad = ~torch.isfinite(value)
+        if bool(bad.any()):
+            entry = bad.nonzero()[0].tolist()
+            rows = bad.reshape(bad.shape[0], -1).any(-1).nonzero().squeeze(-1).tolist()
+            listed = ", ".join(map(str, rows[:8])) + (", ..." if len(rows) > 8 else "")
+            raise ValueError(f"{where}: {len(rows)} of {value.shape[0]} samples hold NaN or inf (samples {listed}; first "
+                             f"{name}{entry} = {value[tuple(entry)].item()}): the fits need finite samples; leave those out")
 
 
 @dataclass
@@ -80,7 +110,9 @@ class GaussianMixture:
 
     def _log_densities(self, points: torch.Tensor) -> torch.Tensor:
         """``log pi_k + log N(x | mu_k, sigma_k)``, ``(..., N, K)``."""
-        chol = torch.linalg.cholesky(self.sigma)  # (K, D, D)
+        chol = checked_cholesky(self.sigma, "the mixture's cluster covariance",  # (K, D, D)
+                                f"a cluster this degenerate needs more regularization (now {self.regularization:g}) "
+                                "or fewer clusters (more points per cluster)")
         d = points.shape[-1]
         flat = points.reshape(-1, d)
         # every point against each cluster's factor as one (K, D, M) solve: no per-point copy of the factors
@@ -111,6 +143,7 @@ class GaussianMixture:
             raise ValueError(f"data must be (N >= 2, D), got shape {tuple(data.shape)}")
         if num_clusters < 1:
             raise ValueError(f"num_clusters must be >= 1, got {num_clusters}")
+        require_finite_samples("GaussianMixture.fit", data=data)
         n, d = data.shape
         if not self.warm_start or self.mu is None or num_clusters != self.num_clusters or self.mu.shape[1] != d:
             self._initialise(data, num_clusters)
@@ -146,9 +179,10 @@ class GaussianMixture:
         log_w = log_obs - torch.logsumexp(log_obs, dim=-1, keepdim=True)
         weights = (torch.logsumexp(log_w, dim=-2) - math.log(points.shape[-2])).exp()  # (..., K)
         mu = weights @ self.mu  # (..., D)
-        # sum_k w_k (sigma_k + mu_k (mu_k - mu)'): the mixture's covariance
-        spread = self.mu.unsqueeze(-1) * (self.mu - mu.unsqueeze(-2)).unsqueeze(-2)  # (..., K, D, D)
-        phi = ((self.sigma + spread) * weights[..., None, None]).sum(-3)
+        # sum_k w_k (sigma_k + mu_k (mu_k - mu)'): the mixture's covariance, as two matrix products (a
+        # (..., K, D, D) intermediate is K times the result: 94 GB for Humanoid's 999 steps of 769 coordinates)
+        spread = (weights.unsqueeze(-1) * self.mu).mT @ (self.mu - mu.unsqueeze(-2))  # (..., D, D)
+        phi = (weights @ self.sigma.flatten(-2)).unflatten(-1, self.sigma.shape[-2:]) + spread
         d = self.mu.shape[1]
         return NIWPrior(mu, phi, m=1.0, n0=(self.num_points - 2 - d) / self.num_points)
 

@@ -12,9 +12,20 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 
-__all__ = ["SparseGP", "SparseGPWorldModel", "kmeans", "minimize_keep_best"]
+__all__ = ["SparseGP", "SparseGPWorldModel", "kmeans", "minimize_keep_best", "nonfinite_rows"]
 
 log = logging.getLogger(__name__)
+
+
+def _cholesky(matrix: torch.Tensor, what: str, remedy: Callable[[], str]) -> torch.Tensor:
+    """``torch.linalg.cholesky`` whose failure (``torch.linalg.LinAlgError``, so an L-BFGS step there still ends
+    the search) names the matrix and, from ``remedy()``, the setting or data to change."""
+    chol, info = torch.linalg.cholesky_ex(matrix)
+    if bool(info.any()):
+        if not bool(torch.isfinite(matrix).all()):
+            raise torch.linalg.LinAlgError(f"{what} holds NaN or inf: the data or the hyperparameters went non-finite")
+        raise torch.linalg.LinAlgError(f"{what} is not positive definite (Cholesky failed): {remedy()}")
+    return chol
 
 
 def kmeans(x: torch.Tensor, k: int, *, iterations: int = 20, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -62,6 +73,12 @@ def minimize_keep_best(params: list[torch.Tensor], loss: Callable[[], torch.Tens
         for p, b in zip(params, best["params"]):
             p.copy_(b)
     return best["loss"], best["evaluations"]
+
+
+def nonfinite_rows(*tensors: torch.Tensor) -> torch.Tensor:
+    """The indices of the rows (first dimension) where any of ``tensors`` holds a NaN or an inf."""
+    finite = torch.stack([torch.isfinite(t.reshape(t.shape[0], -1)).all(-1) for t in tensors]).all(0)
+    return (~finite).nonzero().squeeze(-1)
 
 
 class SparseGP(nn.Module):
@@ -132,9 +149,13 @@ class SparseGP(nn.Module):
         """Cholesky factors of SGPR: ``L L' = Kzz``, ``A = L^-1 Kzx / sigma``, ``LB LB' = I + A A'``."""
         m = self.inducing.shape[0]
         kzz = self.kernel(self.inducing, self.inducing) + self.jitter * torch.eye(m, dtype=x.dtype, device=x.device)
-        chol = torch.linalg.cholesky(kzz)
+        chol = _cholesky(kzz, "K(Z, Z), the inducing inputs' kernel matrix", lambda: (
+            f"jitter={self.jitter:g} is too small for inducing inputs this close (at these lengthscales); raise it "
+            "(GPflow's default: 1e-6)"))
         a = torch.linalg.solve_triangular(chol, self.kernel(self.inducing, x), upper=False) / self.noise.sqrt()
-        chol_b = torch.linalg.cholesky(torch.eye(m, dtype=x.dtype, device=x.device) + a @ a.mT)
+        chol_b = _cholesky(torch.eye(m, dtype=x.dtype, device=x.device) + a @ a.mT, "I + A A' of the SGPR bound", lambda: (
+            f"the noise variance {float(self.noise.detach()):.3g} is too small for these data; raise min_noise "
+            f"(now {self.min_noise:g})"))
         return chol, a, chol_b
 
     def elbo(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -154,7 +175,7 @@ class SparseGP(nn.Module):
         x, y = self._check(x, y)
         n = x.shape[0]
         cov = self.kernel(x, x) + self.noise * torch.eye(n, dtype=x.dtype, device=x.device)
-        chol = torch.linalg.cholesky(cov)
+        chol = _cholesky(cov, "K(x, x) + noise I", lambda: f"raise min_noise (now {self.min_noise:g})")
         alpha = torch.cholesky_solve(y, chol)
         return (-0.5 * (y * alpha).sum() - y.shape[1] * chol.diagonal().log().sum()
                 - 0.5 * n * y.shape[1] * math.log(2 * math.pi))
@@ -206,6 +227,10 @@ class SparseGP(nn.Module):
         ``curb``: minus :meth:`curb_penalty` (on the inputs' std) is added to the bound. Returns the objective
         at each evaluation."""
         x, y = self._check(x, y)
+        bad = nonfinite_rows(x, y)
+        if len(bad):
+            raise ValueError(f"SparseGP.fit: {len(bad)} of {len(x)} rows hold NaN or inf (rows "
+                             f"{', '.join(map(str, bad[:10].tolist()))}{', ...' if len(bad) > 10 else ''}): drop them first")
         if initialize:
             self.initialize(x, y, generator=generator)
         params = [self.log_lengthscale, self.log_signal_variance, self.log_noise, self.inducing]
@@ -333,6 +358,7 @@ class SparseGPWorldModel(TensorDictModuleBase):
         self.gp = SparseGP(observation_dim + action_dim, observation_dim, num_inducing=num_inducing,
                            min_noise=min_noise, jitter=jitter)
         self.register_buffer("fitted", torch.tensor(False))
+        self.dropped_rows = 0  # transitions with NaN or inf that the last fit left out
         self.in_keys, self.out_keys = [observation_key, action_key], [next_observation_key]
 
     def _inputs(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -343,11 +369,22 @@ class SparseGPWorldModel(TensorDictModuleBase):
 
     def fit(self, data: TensorDictBase, *, iterations: int = 1000, generator: torch.Generator | None = None) -> list[float]:
         """Fit on the transitions of ``data`` (a flat TensorDict); returns the objective at each L-BFGS evaluation
-        (the bound, minus the curb's penalty with ``curb``)."""
+        (the bound, minus the curb's penalty with ``curb``). Transitions holding a NaN or an inf are left out
+        (counted in :attr:`dropped_rows`, with a warning)."""
         obs_key, act_key = self.in_keys
         obs = data.get(obs_key).reshape(-1, self.observation_dim).to(torch.float64)
         x = self._inputs(obs, data.get(act_key).reshape(-1, self.action_dim))
         y = data.get(self.out_keys[0]).reshape(-1, self.observation_dim).to(torch.float64) - obs
+        bad = nonfinite_rows(x, y)
+        self.dropped_rows = len(bad)
+        if len(bad):  # one such row would make every prediction NaN (or the kernel matrix unfactorable)
+            log.warning("SparseGPWorldModel.fit: dropped %d of %d transitions holding NaN or inf (rows %s)", len(bad),
+                        len(x), ", ".join(map(str, bad[:10].tolist())) + (", ..." if len(bad) > 10 else ""))
+            keep = torch.ones(len(x), dtype=torch.bool, device=x.device)
+            keep[bad] = False
+            x, y = x[keep], y[keep]
+            if len(x) < 2:
+                raise ValueError(f"SparseGPWorldModel.fit: {len(x)} finite transitions left of {len(keep)}: need at least 2")
         gp = self.gp
         if not bool(self.fitted):
             with torch.no_grad():  # GPflow's defaults

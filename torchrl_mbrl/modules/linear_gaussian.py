@@ -19,7 +19,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
-from torchrl_mbrl.modules.gmm import GaussianMixture, NIWPrior
+from torchrl_mbrl.modules.gmm import GaussianMixture, NIWPrior, checked_cholesky, require_finite_samples
 
 __all__ = [
     "DynamicsPrior", "LinearGaussianController", "LinearGaussianDynamics", "LinearGaussianPolicy", "PolicyPrior",
@@ -53,7 +53,8 @@ class LinearGaussianController:
     @property
     def chol(self) -> torch.Tensor:
         """Lower Cholesky factors of the covariances."""
-        return torch.linalg.cholesky(self.covariance)
+        return checked_cholesky(self.covariance, "the controller's action covariance (by time step)",
+                                "the local fits it came from are degenerate (check the samples and the priors)")
 
     @property
     def precision(self) -> torch.Tensor:
@@ -109,7 +110,14 @@ def fit_conditional_gaussian(points: torch.Tensor, prior: NIWPrior, input_dim: i
     if regularization is not None:
         sigma = sigma + regularization
     i = input_dim
-    F = torch.linalg.solve(sigma[..., :i, :i], sigma[..., :i, i:]).transpose(-1, -2)
+    solution, info = torch.linalg.solve_ex(sigma[..., :i, :i], sigma[..., :i, i:])
+    if bool(info.any()):
+        failed = info.flatten().nonzero().squeeze(-1).tolist()
+        raise torch.linalg.LinAlgError(
+            f"the inputs' covariance is singular at {', '.join(map(str, failed[:8]))}{', ...' if len(failed) > 8 else ''} "
+            "(of the batch; time steps in GPS's fits): too few distinct points for its size; add a regularization to "
+            "its diagonal (GPS: 1e-6) or a prior")
+    F = solution.transpose(-1, -2)
     f = mean[..., i:] - (F @ mean[..., :i].unsqueeze(-1)).squeeze(-1)
     S = symmetrize(sigma[..., i:, i:] - F @ sigma[..., :i, :i] @ F.transpose(-1, -2))
     return F, f, S
@@ -150,6 +158,9 @@ class DynamicsPrior:
         self.U: torch.Tensor | None = None
 
     def update(self, X: torch.Tensor, U: torch.Tensor) -> None:
+        """Add trajectories ``X (N, T, D)``, ``U (N, T, A)`` to the window and refit the mixture; a sample with a
+        NaN or an inf is refused (``ValueError`` naming it), before it enters the window."""
+        require_finite_samples("DynamicsPrior.update", X=X, U=U)
         self.X = X if self.X is None else torch.cat([self.X, X])
         self.U = U if self.U is None else torch.cat([self.U, U])
         start = max(0, self.X.shape[0] - self.max_samples + 1)
@@ -168,6 +179,7 @@ class DynamicsPrior:
         a = U.shape[-1]
         if n < 2:
             raise ValueError(f"fitting dynamics needs at least 2 trajectories, got {n}")
+        require_finite_samples("DynamicsPrior.fit", X=X, U=U)
         points = torch.cat([X[:, :-1], U[:, :-1], X[:, 1:]], -1).transpose(0, 1)  # (T - 1, N, 2D + A)
         reg = torch.zeros(2 * d + a, 2 * d + a, dtype=X.dtype, device=X.device)
         reg[: d + a, : d + a] = self.regularization
@@ -216,6 +228,7 @@ class PolicyPrior:
         a = policy_mean.shape[-1]
         if n < 2:
             raise ValueError(f"fitting the policy linearisation needs at least 2 trajectories, got {n}")
+        require_finite_samples("PolicyPrior.fit", X=X, policy_mean=policy_mean)
         joint = torch.cat([X, policy_mean], -1)  # (N, T, D + A)
         per_step = joint.transpose(0, 1)
         if self.strength > 0:

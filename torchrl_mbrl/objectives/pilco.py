@@ -20,6 +20,9 @@ def psd_cholesky(cov: torch.Tensor, *, max_tries: int = 7) -> torch.Tensor:
     propagated state covariances are: a deterministic velocity at reset, a nearly noiseless model): the jitter
     ``1e-9 (1 + max diag)``, raised tenfold until the factorisation succeeds."""
     sym = 0.5 * (cov + cov.mT)
+    if not bool(torch.isfinite(sym.detach()).all()):  # no jitter helps, and the eigenvalues below would not converge
+        raise torch.linalg.LinAlgError("the covariance holds NaN or inf (the model's moments went non-finite); it "
+                                       "cannot be factorised")
     eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
     jitter = 1e-9 * (1.0 + float(sym.detach().diagonal().abs().max()))
     for _ in range(max_tries):

@@ -4,12 +4,15 @@ At every env step each of ``num_trajectories`` candidate action sequences is imp
 rounds of: linearise the dynamics and quadratise the cost along the candidate, a damped Riccati backward
 pass, and a closed-loop forward pass with backtracking line search. The lowest-cost candidate's first action
 is executed; the candidates are kept, shifted by one step, for the next env step, and redrawn uniformly at an
-episode start. The model is anything with ``predict(observation, action)``: the true simulator (MBBL's
-setting) or a learned ensemble (differentiated by autograd).
+episode start (and wherever the warm start went non-finite). The model is anything with
+``predict(observation, action)``: the true simulator (MBBL's setting) or a learned ensemble (differentiated by
+autograd).
 """
 from __future__ import annotations
 
+import logging
 import time
+import warnings
 from collections import defaultdict
 from typing import Callable
 
@@ -24,6 +27,8 @@ from torchrl_mbrl.planners.mpc import _same_device, act_first_step, generator_on
 
 __all__ = ["ILQRPlanner"]
 
+log = logging.getLogger(__name__)
+
 PHASES = ("linearize", "quadratize", "backward", "forward")
 
 
@@ -36,6 +41,11 @@ class ILQRPlanner(TensorDictModuleBase):
     candidate's action clipped to the bounds (where a reward that clips its action still has curvature), and
     the executed action is clipped to the bounds. Defaults are MBBL's ``ilqr_config.py`` with the paper's 10 candidates and
     the line-search cap of its scripts (10 backtracks).
+
+    A model that predicts NaN or inf for some candidates makes their cost non-finite: they rank last, are
+    counted (``nonfinite_candidates`` of ``evaluated_candidates``, warned once) and redrawn at the next env step
+    instead of being warm-started. A row whose every candidate runs into non-finite values acts on the one that
+    stays finite longest; a row where none has a finite first step (a model NaN everywhere) raises ``ValueError``.
 
     Args:
         model: dynamics with ``predict(observation, action) -> next_observation``.
@@ -130,6 +140,8 @@ class ILQRPlanner(TensorDictModuleBase):
         self.timings: dict[str, float] = defaultdict(float)  # seconds per phase since the last reset_timings()
         self.accepted_steps = 0  # line searches that moved a candidate, of attempted_steps
         self.attempted_steps = 0
+        self.nonfinite_candidates = 0  # planned candidates whose cost was NaN or inf, of evaluated_candidates
+        self.evaluated_candidates = 0
         self.in_keys = [observation_key, is_init_key]
         self.out_keys = [action_key]
 
@@ -180,8 +192,42 @@ class ILQRPlanner(TensorDictModuleBase):
                 rows = new_episode.reshape(batch).to(device)
                 actions = torch.where(rows[:, None, None, None], self._draw((batch, n), device), actions)
                 mu, mult = torch.where(rows[:, None], fresh_mu, mu), torch.where(rows[:, None], fresh_mult, mult)
+        # a candidate that went non-finite (a model NaN on its path) can never be accepted again: redraw it
+        broken = ~(torch.isfinite(actions).flatten(-2).all(-1) & torch.isfinite(mu) & torch.isfinite(mult))
+        if bool(broken.any()):
+            log.debug("ILQRPlanner: %d of %d warm-started candidates were non-finite; redrawn", int(broken.sum()), broken.numel())
+            actions = torch.where(broken[..., None, None], self._draw((batch, n), device), actions)
+            mu, mult = torch.where(broken, fresh_mu, mu), torch.where(broken, fresh_mult, mult)
         self._mu, self._multiplier = torch.clamp(mu, max=self.damping.initial), mult
         return actions
+
+    def _best(self, cost: torch.Tensor) -> torch.Tensor:
+        """The index ``(B,)`` of each row's best candidate, from the per-step costs ``(B, N, H + 1)``: the lowest
+        total among the finite ones; where a row has none (a model hole along every candidate's future), the
+        one that stays finite longest, by its cost so far. Non-finite candidates are counted (warned once); a
+        row where no candidate's first step is finite raises."""
+        finite_steps = torch.isfinite(cost).cumprod(-1).sum(-1)  # (B, N): the finite prefix of each candidate
+        broken = int((finite_steps < cost.shape[-1]).sum())
+        if broken and not self.nonfinite_candidates:
+            warnings.warn(
+                f"ILQRPlanner: {broken} of {finite_steps.numel()} candidate costs are non-finite (NaN or inf): the "
+                f"model ({type(self.model).__name__}) or the reward predicts non-finite values along them; they rank "
+                "last and are redrawn (counted in nonfinite_candidates, warned once)", RuntimeWarning, stacklevel=3,
+            )
+        self.nonfinite_candidates += broken
+        self.evaluated_candidates += finite_steps.numel()
+        longest = finite_steps.max(-1, keepdim=True).values
+        # step 1's cost is the first that needs the model's prediction (of the executed action's outcome)
+        hopeless = longest.squeeze(-1) < 2
+        if bool(hopeless.any()):
+            raise ValueError(
+                f"ILQRPlanner: all {cost.shape[-2]} candidate costs are non-finite (NaN or inf) from the first step for "
+                f"{int(hopeless.sum())} of {cost.shape[0]} start states: the model ({type(self.model).__name__}) or the "
+                "reward predicts non-finite values there"
+            )
+        steps = torch.arange(cost.shape[-1], device=cost.device)
+        so_far = torch.where(steps < finite_steps.unsqueeze(-1), cost, torch.zeros_like(cost)).sum(-1)
+        return torch.where(finite_steps == longest, so_far, torch.full_like(so_far, float("inf"))).argmin(-1)
 
     # ---- the cost ---------------------------------------------------------------------------------------
     def _transition(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -201,7 +247,12 @@ class ILQRPlanner(TensorDictModuleBase):
     @torch.no_grad()
     def plan(self, observation: torch.Tensor, *, new_episode: torch.Tensor | None = None) -> torch.Tensor:
         """The best candidate's action sequence ``(*B, H, A)`` for observations ``(*B, D)`` (updates the
-        warm start); ``new_episode`` (bool, ``(*B,)``) marks rows that get fresh candidates."""
+        warm start); ``new_episode`` (bool, ``(*B,)``) marks rows that get fresh candidates.
+
+        Raises:
+            ValueError: no candidate of some row has a finite first step (the model predicts NaN or inf for
+                the outcome of every candidate's first action).
+        """
         lead, d = observation.shape[:-1], observation.shape[-1]
         batch, n, h, a = int(torch.Size(lead).numel()), self.num_trajectories, self.horizon, self.action_dim
         device = observation.device
@@ -240,9 +291,11 @@ class ILQRPlanner(TensorDictModuleBase):
             self.accepted_steps += int(accepted.sum())
             self.attempted_steps += rows
             start = self._tick("forward", start)
+        # kept even if non-finite (the next plan redraws those candidates), so a caller that survives a
+        # refused plan resumes from a clean warm start
         self._mu, self._multiplier = mu.reshape(batch, n), mult.reshape(batch, n)
         self._actions = u.reshape(batch, n, h, a)
-        best = cost.sum(-1).reshape(batch, n).nan_to_num(nan=float("inf")).argmin(-1)
+        best = self._best(cost.reshape(batch, n, h + 1))
         return self._actions[torch.arange(batch, device=device), best].reshape(*lead, h, a)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -84,10 +84,10 @@ def trajectory_kl(mu: torch.Tensor, sigma: torch.Tensor, new: LinearGaussianCont
     x_mean, x_cov = mu[:, :d], sigma[:, :d, :d]
     prec_ref = reference.precision
     K_diff, k_diff = reference.K - new.K, reference.k - new.k
-    logdet = lambda c: 2 * torch.linalg.cholesky(c).diagonal(dim1=-2, dim2=-1).log().sum(-1)  # noqa: E731
+    logdet = lambda chol: 2 * chol.diagonal(dim1=-2, dim2=-1).log().sum(-1)  # noqa: E731  (.chol names failing steps)
     mean_diff = (K_diff @ x_mean.unsqueeze(-1)).squeeze(-1) + k_diff  # E[reference mean - new mean] at x_mean
     kl = 0.5 * (
-        logdet(reference.covariance) - logdet(new.covariance) - new.K.shape[1]
+        logdet(reference.chol) - logdet(new.chol) - new.K.shape[1]
         + (prec_ref * new.covariance).sum((-1, -2))
         + (mean_diff.unsqueeze(-2) @ prec_ref @ mean_diff.unsqueeze(-1)).squeeze(-1).squeeze(-1)
         + (K_diff.transpose(-1, -2) @ prec_ref @ K_diff * x_cov).sum((-1, -2))

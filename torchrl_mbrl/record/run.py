@@ -9,6 +9,8 @@ import math
 import os
 import re
 import random
+import signal
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -24,16 +26,37 @@ from torchrl.record.loggers import CSVLogger, WandbLogger
 from tqdm.auto import tqdm
 
 from torchrl_mbrl.envs.transforms import env_state_dict, load_env_state_dict
-
+from torchrl_mbrl.finite import check_finite
+from torchrl_mbrl.record.files import RunDirLock, RunSetupError, load_checkpoint, save_checkpoint
 from torchrl_mbrl.record.results import RunResults, library_versions
+from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.record.timing import ActionTimer, PhaseTimer, TimedBlock
 
-__all__ = ["LOGGERS", "METRIC_STREAMS", "Run"]
+__all__ = ["LOGGERS", "METRIC_STREAMS", "ResumeSettingsError", "Run", "RunExistsError", "RunInterrupted"]
 
 log = logging.getLogger(__name__)
 
 LOGGERS = ("csv", "wandb", "none")
 METRIC_STREAMS = ("train", "eval")
+#: The child of the run seed's streams (``spawn_seeds``) that seeds the global RNG once a fresh run is set up: the
+#: random phase and all acting draw from it, whatever the construction of models before it consumed.
+ACTING_STREAM = 31
+
+
+class ResumeSettingsError(RunSetupError, ValueError):
+    """A resume asked with settings the checkpoint was not run with."""
+
+
+class RunExistsError(RunSetupError, FileExistsError):
+    """A new run (``resume`` off) in a folder that already holds one."""
+
+
+class RunInterrupted(SystemExit):
+    """SIGTERM inside a run: the run is recorded ``"interrupted"`` and the process exits with 128 + the signal."""
+
+    def __init__(self, signum: int):
+        super().__init__(128 + signum)
+        self.signum = signum
 
 
 def _rng_state() -> dict:
@@ -57,6 +80,16 @@ def _state_of(obj: Any) -> Any:
     if isinstance(obj, ReplayBuffer):
         return _compact_buffer_state(obj.state_dict())
     return obj.state_dict() if hasattr(obj, "state_dict") else obj
+
+
+def _has_state(obj: Any) -> bool:
+    return isinstance(obj, (EnvBase, ReplayBuffer)) or hasattr(obj, "load_state_dict")
+
+
+def _learned_objects(state: dict[str, Any]) -> dict[str, Any]:
+    """The entries of a checkpoint's state that hold learned numbers (modules, losses, optimisers): none of them
+    may be saved non-finite."""
+    return {k: v for k, v in state.items() if isinstance(v, (torch.nn.Module, torch.optim.Optimizer))}
 
 
 def _compact_buffer_state(state: dict) -> dict:
@@ -142,15 +175,19 @@ RESUMABLE_CHANGES = ("run_dir", "logger", "wandb_project", "wandb_group", "wandb
 class Run:
     """Everything a recipe records, in one run directory::
 
-        run_dir/results.json       the shared results file (RunResults), rewritten as episodes finish
-        run_dir/checkpoint.pt      the latest checkpoint (atomic), for resume=True
+        run_dir/results.json       the shared results file (RunResults, strict JSON), rewritten as episodes finish
+        run_dir/checkpoint.pt      the latest checkpoint, for resume=True (atomic; checkpoint.prev.pt the one before,
+                                   checkpoint.json their SHA-256: :mod:`torchrl_mbrl.record.files`)
+        run_dir/run.lock           the pid of the live run; a second process on the folder is refused
         run_dir/logs/scalars/...   CSV logs (TorchRL CSVLogger), or run_dir/wandb for wandb
 
     :meth:`record` reads finished episodes out of collector batches (``("next", "reward")`` and
     ``("next", "done")``, time the last batch dimension), logs ``train/episode_return`` against env steps,
     and advances the progress bar (or a periodic log line without a terminal). :meth:`checkpoint` saves
-    the ``state_dict()`` of every object it is given plus the RNG states and the run's own position;
-    :meth:`restore` loads them back, truncates the logs to the checkpoint, and returns True.
+    the ``state_dict()`` of every object it is given plus the RNG states and the run's own position (and, inside
+    an episode, the collector's carried step), refusing non-finite weights; :meth:`restore` loads them back,
+    truncates the logs to the checkpoint, puts an episode in flight back where the env can save one, and returns
+    True. A fresh run's :meth:`restore` seeds the global RNG with the run's acting stream instead.
 
     :meth:`timed` splits the wall-clock time by phase of the loop (the results' ``phase_seconds``):
     :meth:`collect` times the collector's batches as ``"acting"``, :meth:`evaluate` its episodes as
@@ -200,13 +237,18 @@ class Run:
             raise ValueError(f"need frames_per_batch >= 1 and random_steps >= 0, got {frames_per_batch}, {random_steps}")
         if metric_stream not in METRIC_STREAMS:
             raise ValueError(f"unknown metric_stream {metric_stream!r}; valid: {', '.join(METRIC_STREAMS)}")
+        if not str(run_dir).strip():  # Path("") is the current directory
+            raise ValueError("run_dir is empty: give the run a folder of its own, e.g. run_dir=runs/my_run")
         self.frames_per_batch, self.random_steps = frames_per_batch, random_steps
         self.dir = Path(run_dir)
         self.checkpoint_path = self.dir / "checkpoint.pt"
         self.results_path = self.dir / "results.json"
-        if not resume and self.results_path.exists():
-            raise FileExistsError(f"{self.dir} already holds a run; pass resume=true to continue it or choose another run_dir")
         self.dir.mkdir(parents=True, exist_ok=True)
+        self._lock = RunDirLock(self.dir)
+        self._lock.acquire()  # one live run per folder: a second process is refused, naming the holder
+        if not resume and self.results_path.exists():
+            self._lock.release()
+            raise RunExistsError(f"{self.dir} already holds a run; pass resume=true to continue it or choose another run_dir")
         self.resume = resume
         self.results = RunResults(
             algorithm, env, int(seed), config=dict(config or {}), total_steps=int(total_steps), versions=library_versions(),
@@ -225,11 +267,16 @@ class Run:
         self._last_log = time.perf_counter()
         self._action_timer: ActionTimer | None = None
         self._timed_before = (0.0, 0)  # action-selection seconds and calls up to the restored checkpoint
+        self._collector = None  # the restored collector: its carrier is checkpointed when an episode is in flight
+        self._previous_handlers: dict[int, Any] = {}  # the signal handlers the run replaced, while it runs
+        self._deferred_signal: int | None = None  # a SIGTERM or Ctrl-C that came while a checkpoint was being written
+        self._writing_checkpoint = False
 
     @classmethod
-    def from_config(cls, config: dict, *, algorithm: str) -> Run:
+    def from_config(cls, config: dict, *, algorithm: str, random_steps: int | None = None) -> Run:
         """A run from a recipe's flat config (``env``, ``seed``, ``total_steps``, :data:`RUN_OPTIONS`, and
-        ``frames_per_batch`` / ``init_random_steps`` where the recipe has them)."""
+        ``frames_per_batch`` / ``init_random_steps`` where the recipe has them); ``random_steps`` overrides
+        ``init_random_steps`` where the recipe knows better (none for a planner on the true model)."""
         missing = [k for k in ("env", "seed", "total_steps", "run_dir") if k not in config]
         if missing:
             raise KeyError(f"the recipe config lacks {missing}")
@@ -237,7 +284,8 @@ class Run:
         return cls(
             options.pop("run_dir"), algorithm=algorithm, env=config["env"], seed=config["seed"], config=config,
             total_steps=config["total_steps"], frames_per_batch=config.get("frames_per_batch"),
-            random_steps=config.get("init_random_steps") or 0, metric_stream=config.get("metric_stream", "train"),
+            random_steps=(config.get("init_random_steps") or 0) if random_steps is None else random_steps,
+            metric_stream=config.get("metric_stream", "train"),
             **options,
         )
 
@@ -308,13 +356,14 @@ class Run:
             self._carry_length = torch.zeros(n_envs, dtype=torch.long)
         finished = []
         reward, done = reward.double().cpu(), done.cpu()
-        running = reward.cumsum(1)  # (envs, time): episode returns are differences of running sums
         start = self.env_steps
         last_end = torch.full((n_envs,), -1)
         ends = done.nonzero().tolist()
+        # episode returns are sums over their own steps (not differences of running sums), so a NaN reward
+        # spoils its episode's return only
         for e, t in sorted(ends, key=lambda et: (et[1], et[0])):  # in env-step order: by time, then env
             prev = int(last_end[e])
-            episode_return = float(self._carry_return[e] + running[e, t] - (running[e, prev] if prev >= 0 else 0.0))
+            episode_return = float(self._carry_return[e] + reward[e, prev + 1:t + 1].sum())
             length = int(self._carry_length[e]) + t - prev
             step = start + (t + 1) * n_envs
             finished.append(episode_return)
@@ -323,8 +372,8 @@ class Run:
             self._carry_return[e], self._carry_length[e] = 0.0, 0
             last_end[e] = t
         # the episodes still running carry their partial sums into the next batch
-        tail = running[:, -1] - torch.where(last_end >= 0, running.gather(1, last_end.clamp_min(0)[:, None])[:, 0], 0.0)
-        self._carry_return += tail
+        in_tail = torch.arange(horizon) > last_end[:, None]
+        self._carry_return += torch.where(in_tail, reward, 0.0).sum(1)
         self._carry_length += horizon - 1 - last_end
         self.results.env_steps = start + n_envs * horizon
         self._update_progress(n_envs * horizon)
@@ -410,7 +459,14 @@ class Run:
 
     def checkpoint(self, state: dict[str, Any]) -> None:
         """Save ``{name: obj.state_dict()}`` for each object (or the value itself if it has no
-        ``state_dict``), the RNG states and the run's position, atomically."""
+        ``state_dict``), the RNG states and the run's position (:func:`~torchrl_mbrl.record.files.save_checkpoint`:
+        atomic, checksummed, the previous checkpoint kept).
+
+        Raises:
+            NonFiniteError: a module or optimiser in ``state`` holds a NaN or an inf; nothing is saved, so the
+                last checkpoint stays a good one to resume from.
+        """
+        check_finite(f"checkpoint at env step {self.env_steps}", **_learned_objects(state))
         payload = {
             "objects": {k: _state_of(v) for k, v in state.items()},
             "rng": _rng_state(),
@@ -418,14 +474,22 @@ class Run:
             "carry": (self._carry_return, self._carry_length),
             "elapsed": self.elapsed,
             "phase_seconds": self._phases.state_dict(),  # taken with the elapsed time: their sum stays below it
+            "log_rows": self._csv_rows(),
         }
-        tmp = self.checkpoint_path.with_suffix(".tmp")
-        torch.save(payload, tmp)
-        os.replace(tmp, self.checkpoint_path)
+        carrier = getattr(self._collector, "_carrier", None)
+        if carrier is not None and self._carry_length is not None and bool((self._carry_length > 0).any()):
+            payload["collector_carrier"] = carrier.clone()  # the step the episode in flight goes on from
+        self._writing_checkpoint = True  # a SIGTERM or Ctrl-C now waits until the files are consistent
+        try:
+            save_checkpoint(payload, self.dir, env_steps=self.env_steps)
+        finally:
+            self._writing_checkpoint = False
         if self.checkpoint_every:
             while self._next_checkpoint <= self.env_steps:
                 self._next_checkpoint += self.checkpoint_every
         self.save_results()
+        if self._deferred_signal is not None:
+            self._raise_for(self._deferred_signal)
 
     def restore(self, state: dict[str, Any], collector=None) -> bool:
         """Load the checkpoint into the given objects (same names as saved); False if there is none or
@@ -439,26 +503,27 @@ class Run:
         output keys), and that call is not an action of the run."""
         if self._action_timer is not None:
             self._action_timer.reset()
-        if not (self.resume and self.checkpoint_path.exists()):
+        self._collector = collector
+        # a damaged checkpoint raises here, before anything is written: the results on disk stay as they were
+        payload = load_checkpoint(self.dir) if self.resume else None
+        if payload is None:
             if self.resume:
                 log.info("resume requested but %s has no checkpoint: starting afresh", self.dir)
+            # the global RNG from here on is the run's acting stream, whatever building the models drew before
+            # (so the random phase sees the same actions whatever the model sizes)
+            torch.manual_seed(spawn_seeds(self.results.seed, ACTING_STREAM + 1)[ACTING_STREAM])
             return False
-        try:
-            payload = torch.load(self.checkpoint_path, weights_only=False)
-        except Exception as exc:  # a truncated or overwritten file: zip, pickle or EOF errors that name nothing
-            message = (
-                f"the checkpoint {self.checkpoint_path} is damaged ({type(exc).__name__}: {exc}); it cannot be "
-                "resumed. Delete it (and results.json) to start the run afresh, or restore a copy of it"
-            )
-            self.finish("failed", message)
-            raise RuntimeError(message) from exc
         self._check_resumed_config(payload["results"])
-        missing = [name for name in state if name not in payload["objects"]]
-        if missing:  # e.g. a checkpoint of an earlier version of the recipe, whose state was laid out otherwise
-            raise ValueError(f"the checkpoint {self.checkpoint_path} holds no {', '.join(missing)} (it holds "
-                             f"{', '.join(payload['objects'])}): it was written by another version of this recipe "
-                             "and cannot be resumed by this one; start a new run_dir")
+        # a plain value an older checkpoint lacks (a flag added since) keeps the recipe's default; a missing module,
+        # optimiser, buffer or env means the state was laid out otherwise
+        missing = [name for name, obj in state.items() if name not in payload["objects"] and _has_state(obj)]
+        if missing:  # e.g. a checkpoint of an earlier version of the recipe
+            raise ResumeSettingsError(f"the checkpoint {self.checkpoint_path} holds no {', '.join(missing)} (it holds "
+                                      f"{', '.join(payload['objects'])}): it was written by another version of this "
+                                      "recipe and cannot be resumed by this one; start a new run_dir")
         for name, obj in state.items():
+            if name not in payload["objects"]:
+                continue
             saved = payload["objects"][name]
             if isinstance(obj, EnvBase):
                 load_env_state_dict(obj, saved)
@@ -475,20 +540,37 @@ class Run:
         metrics = self.results.metrics
         self._timed_before = (metrics.get("action_selection_total_s", 0.0), metrics.get("action_selections", 0))
         self._carry_return, self._carry_length = payload["carry"]
-        if self._carry_length is not None and bool((self._carry_length > 0).any()):
-            log.warning("the checkpoint fell inside an episode: the resumed run starts a new one")
-            self._carry_return.zero_()
-            self._carry_length.zero_()
+        in_episode = self._carry_length is not None and bool((self._carry_length > 0).any())
         self._elapsed = payload["elapsed"]
         self._phases.load_state_dict(payload.get("phase_seconds", {}))  # {}: a checkpoint from before the phases
         self._started = time.perf_counter()
         if self.checkpoint_every:
             self._next_checkpoint = (self.env_steps // self.checkpoint_every + 1) * self.checkpoint_every
-        self._truncate_csv_logs(self.env_steps)
+        self._truncate_csv_logs(self.env_steps, payload.get("log_rows"))
         if collector is not None:
             collector.reset()
             collector.init_random_frames = max(0, (collector.init_random_frames or 0) - self.env_steps)
+        if in_episode and not self._continue_episode(state, payload, collector):
+            log.warning("the checkpoint fell inside an episode and this env cannot save one in flight: the resumed "
+                        "run starts a new one")
+            self._carry_return.zero_()
+            self._carry_length.zero_()
         log.info("resumed %s at env step %d", self.dir, self.env_steps)
+        return True
+
+    def _continue_episode(self, state: dict[str, Any], payload: dict, collector) -> bool:
+        """Put the episode that was in flight at the checkpoint back: the env's live episode (its simulator state,
+        step count and RNG streams, where the env saves them) and the collector's carrier (the observation it
+        steps from). False when that cannot be done (another env, an older checkpoint)."""
+        carrier = payload.get("collector_carrier")
+        envs = {k: v for k, v in state.items() if isinstance(v, EnvBase)}
+        if carrier is None or collector is None or not hasattr(collector, "_carrier") or not envs:
+            return False
+        if not any("episode" in payload["objects"][k] for k in envs):  # the training env saved no live episode
+            return False
+        for name, env in envs.items():  # the collector's reset moved them on: back to the checkpoint
+            load_env_state_dict(env, payload["objects"][name])
+        collector._carrier.update(carrier.to(collector._carrier.device))
         return True
 
     def _check_resumed_config(self, saved: RunResults) -> None:
@@ -497,20 +579,38 @@ class Run:
         changed = sorted(k for k in set(old) | set(new) if k not in RESUMABLE_CHANGES and old.get(k) != new.get(k))
         if changed:
             diffs = ", ".join(f"{k} ({old.get(k)!r} in the checkpoint, {new.get(k)!r} now)" for k in changed)
-            raise ValueError(
+            raise ResumeSettingsError(
                 f"{self.dir} was run with other settings: {diffs}. Resume with the checkpoint's settings (only "
                 f"{', '.join(RESUMABLE_CHANGES)} may change), or start a new run_dir"
             )
-        if self.results.total_steps < saved.env_steps:
-            raise ValueError(f"total_steps={self.results.total_steps} is below the {saved.env_steps} env steps "
-                             f"{self.dir} has already run; a resume can only extend a run")
+        if self.results.total_steps < saved.total_steps:
+            raise ResumeSettingsError(
+                f"total_steps={self.results.total_steps}: {self.dir} was run with total_steps={saved.total_steps}; a "
+                f"resume keeps the budget or extends it (total_steps >= {saved.total_steps})")
 
-    def _truncate_csv_logs(self, step: int) -> None:
-        """Drop CSV rows written after the checkpoint, so the resumed run's logs have no duplicates."""
-        for path in (self.dir / "logs" / "scalars").rglob("*.csv"):
-            lines = path.read_text().splitlines()
-            kept = [line for line in lines if line and int(float(line.split(",")[0])) <= step]
-            path.write_text("".join(line + "\n" for line in kept))
+    def _csv_rows(self) -> dict[str, int]:
+        """Rows written so far to each CSV log (relative path: count), the cut a resume truncates back to."""
+        root = self.dir / "logs" / "scalars"
+        if not root.exists():
+            return {}
+        counts = {}
+        for path in root.rglob("*.csv"):
+            with open(path) as f:
+                counts[str(path.relative_to(root))] = sum(1 for _ in f)
+        return counts
+
+    def _truncate_csv_logs(self, step: int, rows: dict[str, int] | None = None) -> None:
+        """Drop CSV rows written after the checkpoint, so the resumed run's logs have no duplicates: each file back
+        to the rows it had at the checkpoint (``rows``; a file made since is emptied), whatever its rows are indexed
+        by (env steps, or a model's epochs). A checkpoint from before that record cuts at env step ``step``."""
+        root = self.dir / "logs" / "scalars"
+        for path in root.rglob("*.csv"):
+            lines = path.read_text().splitlines(keepends=True)
+            if rows is not None:
+                kept = lines[: rows.get(str(path.relative_to(root)), 0)]
+            else:
+                kept = [line for line in lines if line.strip() and int(float(line.split(",")[0])) <= step]
+            path.write_text("".join(kept))
 
     # ---- the recipe's loop, whose body the recipe writes ----------------------------------------------------
     #     with run:
@@ -577,11 +677,36 @@ class Run:
 
     # ---- end ----------------------------------------------------------------------------------------------
     def __enter__(self) -> Run:
-        """A run used as a context marks its results file ``"failed"`` with the error if the body raises."""
+        """A run used as a context marks its results file ``"failed"`` with the error if the body raises, and
+        ``"interrupted"`` on Ctrl-C or SIGTERM (which then exits the process with status 143); either signal during
+        a checkpoint waits until its files are written."""
+        if threading.current_thread() is threading.main_thread():  # signal handlers live in the main thread
+            self._previous_handlers[signal.SIGTERM] = signal.signal(signal.SIGTERM, self._on_signal)
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not where Ctrl-C is ignored
+                self._previous_handlers[signal.SIGINT] = signal.signal(signal.SIGINT, self._on_signal)
         return self
 
+    def _on_signal(self, signum, frame) -> None:
+        if self._writing_checkpoint:
+            self._deferred_signal = signum
+            return
+        self._raise_for(signum)
+
+    @staticmethod
+    def _raise_for(signum: int) -> None:
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise RunInterrupted(signum)
+
     def __exit__(self, exc_type, exc, tb) -> bool:
-        if exc is not None:
+        for signum, previous in self._previous_handlers.items():  # None: a handler set outside Python
+            signal.signal(signum, signal.SIG_DFL if previous is None else previous)
+        self._previous_handlers = {}
+        if isinstance(exc, (KeyboardInterrupt, RunInterrupted)):
+            how = f"signal {signal.Signals(exc.signum).name}" if isinstance(exc, RunInterrupted) else "Ctrl-C"
+            self.finish("interrupted", f"stopped by {how} at env step {self.env_steps}; resume=true continues from "
+                                       "the last checkpoint")
+        elif exc is not None:
             self.finish("failed", f"{exc_type.__name__}: {exc}")
         return False
 
@@ -594,4 +719,6 @@ class Run:
             finish = getattr(self.logger.experiment, "finish", None)
             if callable(finish):
                 finish()
+        if status != "running":
+            self._lock.release()
         return self.results

@@ -18,6 +18,7 @@ Fields carry no defaults: the values come from the YAML and the command line, ne
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import dataclasses
 import math
 import sys
@@ -30,9 +31,11 @@ import torch
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from torchrl_mbrl.modules.activations import ACTIVATIONS
+from torchrl_mbrl.record.files import RunSetupError
 from torchrl_mbrl.record.run import LOGGERS, METRIC_STREAMS
 
-__all__ = ["ConfigError", "DynaSettings", "EnsembleDynaSettings", "OffPolicySettings", "OnPolicySettings", "ReplaySettings", "RunSettings", "check_config", "exit_on_config_error", "setting"]
+__all__ = ["ConfigError", "DynaSettings", "EnsembleDynaSettings", "OffPolicySettings", "OnPolicySettings", "ReplaySettings",
+           "RunSettings", "check_config", "exit_on_config_error", "host_checks", "host_checks_enabled", "setting"]
 
 S = TypeVar("S", bound="RunSettings")
 
@@ -94,12 +97,47 @@ def setting(*, ge: float | None = None, gt: float | None = None, le: float | Non
     return dataclasses.field(metadata={"rule": rule})
 
 
-def _is_device(name: Any) -> bool:
+_HOST_CHECKS = contextvars.ContextVar("host_checks", default=True)
+
+
+@contextlib.contextmanager
+def host_checks(enabled: bool) -> Iterator[None]:
+    """Whether settings are also checked against this machine (a device its torch can use, the memory a run would
+    need): off where the settings are validated on one host to run on others (the harness's Ray and Slurm
+    launchers), whose recipe processes then check them where they run."""
+    token = _HOST_CHECKS.set(enabled)
     try:
-        torch.device(name)
+        yield
+    finally:
+        _HOST_CHECKS.reset(token)
+
+
+def host_checks_enabled() -> bool:
+    """See :func:`host_checks` (on unless switched off)."""
+    return _HOST_CHECKS.get()
+
+
+def _is_device(name: Any) -> bool:
+    """A device name (on this machine, with :func:`host_checks`: one this torch build can run on, so ``cuda`` on a
+    CPU build is not one)."""
+    try:
+        device = torch.device(name)
     except (RuntimeError, TypeError):
         return False
+    if not host_checks_enabled():
+        return True
+    if device.type == "cuda":
+        return torch.cuda.is_available() and (device.index is None or device.index < torch.cuda.device_count())
+    if device.type == "mps":
+        return torch.backends.mps.is_available()
     return True
+
+
+def describe_devices() -> str:
+    """The devices a ``device`` setting may name on this machine, in words (the message for a bad one)."""
+    available = ["cpu"] + (["cuda", *(f"cuda:{i}" for i in range(torch.cuda.device_count()))]
+                           if torch.cuda.is_available() else [])
+    return f"a torch device this build of torch can use: {', '.join(available)}"
 
 
 @dataclass
@@ -111,8 +149,8 @@ class RunSettings:
     total_steps: int = setting(ge=1)
     obs_noise: float = setting(ge=0)
     action_noise: float = setting(ge=0)
-    device: str = setting(valid=_is_device, valid_text="a torch device such as cpu, cuda or cuda:1")
-    run_dir: str = setting()
+    device: str = setting(valid=_is_device, valid_text=describe_devices())
+    run_dir: str = setting(valid=lambda d: bool(d.strip()), valid_text="a folder of its own (not empty)")
     logger: str = setting(choices=LOGGERS)
     wandb_project: str = setting()
     wandb_group: str | None = setting()
@@ -150,6 +188,11 @@ class ReplaySettings(RunSettings):
 
     def relations(self) -> Iterator[str]:
         yield from super().relations()
+        if self.warmup_steps >= self.total_steps:
+            yield (f"warmup_steps={self.warmup_steps}: below total_steps={self.total_steps}, or no update ever "
+                   "happens")
+        if self.batch_size > self.buffer_size:
+            yield f"batch_size={self.batch_size}: at most buffer_size={self.buffer_size}"
         if self.eval_every % self.frames_per_batch:
             yield f"eval_every={self.eval_every}: a multiple of frames_per_batch={self.frames_per_batch} (0: never)"
         if self.metric_stream == "eval" and not self.eval_every:
@@ -162,6 +205,12 @@ class OffPolicySettings(ReplaySettings):
     may start with."""
 
     init_random_steps: int = setting(ge=0)
+
+    def relations(self) -> Iterator[str]:
+        yield from super().relations()
+        if self.init_random_steps >= self.total_steps:
+            yield (f"init_random_steps={self.init_random_steps}: below total_steps={self.total_steps}, or the policy "
+                   "never acts and no update happens")
 
 
 @dataclass
@@ -338,9 +387,11 @@ def check_config(config: Mapping | DictConfig, schema: type[S], *, name: str) ->
 
 @contextlib.contextmanager
 def exit_on_config_error() -> Iterator[None]:
-    """For a recipe's ``main``: bad settings print their messages (no traceback) and exit with status 2."""
+    """For a recipe's ``main``: bad settings, and a run that cannot start or resume as asked (its folder in use,
+    its checkpoint damaged, its settings changed: :class:`~torchrl_mbrl.record.files.RunSetupError`), print their
+    messages (no traceback) and exit with status 2."""
     try:
         yield
-    except ConfigError as exc:
+    except (ConfigError, RunSetupError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -4,9 +4,10 @@ from __future__ import annotations
 from torchrl_mbrl.trainers.dynamics import DynamicsTrainer, FitResult, drop_nonfinite, nonfinite_rows
 from torchrl_mbrl.trainers.guided_policy import GuidedPolicyTrainer
 from torchrl_mbrl.trainers.imitation import BehaviourCloning, CloningFit, expert_actions
-from torchrl_mbrl.trainers.ppo import PPOTrainer
+from torchrl_mbrl.trainers.ppo import ON_POLICY_KEYS, PPOTrainer, estimate_advantages, tainted_steps
 
 __all__ = [
+    "ON_POLICY_KEYS",
     "BehaviourCloning",
     "CloningFit",
     "DynamicsTrainer",
@@ -14,6 +15,8 @@ __all__ = [
     "GuidedPolicyTrainer",
     "PPOTrainer",
     "drop_nonfinite",
+    "estimate_advantages",
     "expert_actions",
     "nonfinite_rows",
+    "tainted_steps",
 ]

@@ -12,7 +12,9 @@ from torch import nn
 from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import BCLoss
 
+from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules.actors import gaussian_network
+from torchrl_mbrl.trainers.dynamics import drop_nonfinite
 
 __all__ = ["BehaviourCloning", "CloningFit", "expert_actions"]
 
@@ -37,7 +39,10 @@ class BehaviourCloning:
 
     Each :meth:`fit` shuffles the set once, holds out ``validation_ratio`` of it (reported, not used to stop;
     redrawn at every fit, so after a DAgger refit it holds rows earlier fits trained on, as the original's), and runs ``epochs`` passes over the rest in that fixed order, in minibatches of ``batch_size`` with the last
-    partial one dropped. Adam's state persists from one fit to the next (DAgger refits continue).
+    partial one dropped. Adam's state persists from one fit to the next (DAgger refits continue). A fit leaves no
+    gradient on the policy (another trainer, MB-MF's PPO, steps it next) and raises
+    :class:`~torchrl_mbrl.finite.NonFiniteError` if the policy went non-finite; :meth:`add` refuses pairs with a
+    NaN or inf.
 
     Args:
         actor: the policy to train.
@@ -62,6 +67,7 @@ class BehaviourCloning:
                              f"{batch_size}, {epochs}, {validation_ratio}")
         self.batch_size, self.epochs, self.validation_ratio = batch_size, epochs, validation_ratio
         self.observation_key, self.action_key = observation_key, action_key
+        self.policy = actor
         if isinstance(actor, ProbabilisticActor):  # clone the mean: a module writing it where the expert's action is
             actor = TensorDictModule(gaussian_network(actor, observation_key), in_keys=[observation_key],
                                      out_keys=[action_key, "scale"])
@@ -80,10 +86,14 @@ class BehaviourCloning:
     def __len__(self) -> int:
         return 0 if self.dataset is None else self.dataset.shape[0]
 
-    def add(self, data: TensorDictBase) -> None:
-        """Append ``(observation, expert action)`` pairs (any batch shape; flattened)."""
-        pairs = data.select(self.observation_key, self.action_key).reshape(-1).detach().clone()
+    def add(self, data: TensorDictBase) -> int:
+        """Append ``(observation, expert action)`` pairs (any batch shape; flattened), except those holding a NaN
+        or inf (one would make every later fit NaN); returns how many were left out."""
+        pairs, rejected = drop_nonfinite(data.select(self.observation_key, self.action_key),
+                                         [self.observation_key, self.action_key])
+        pairs = pairs.detach().clone()
         self.dataset = pairs if self.dataset is None else torch.cat([self.dataset, pairs])
+        return rejected
 
     @torch.no_grad()
     def perturb_actions(self, std: float) -> None:
@@ -120,6 +130,9 @@ class BehaviourCloning:
                 self.optimizer.step()
                 total += loss.detach()
             result.train_loss.append(float(total) / batches)
+        # no gradient left behind: a resumed process has none, and the policy's next optimiser would step on it
+        self.optimizer.zero_grad(set_to_none=True)
+        check_finite("behaviour cloning", policy=self.policy)
         if n_val:
             with torch.no_grad():
                 result.val_loss = float(self.loss(val)["loss_bc"])
