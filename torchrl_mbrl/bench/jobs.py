@@ -26,7 +26,7 @@ from typing import Any
 
 from torchrl_mbrl.bench.grid import Job
 from torchrl_mbrl.record import RunResults
-from torchrl_mbrl.record.files import RunDirLock
+from torchrl_mbrl.record.files import RunDirBusyError, RunDirLock
 from torchrl_mbrl.record.results import DamagedFileError, json_safe, read_json
 from torchrl_mbrl.record.run import RESUMABLE_CHANGES
 
@@ -199,7 +199,12 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
         differs = stale_settings(job, results) if results is not None else {}
         if differs:  # a run of other settings: kept whole beside this folder, and the job starts afresh
             guard = RunDirLock(run_dir)
-            guard.acquire()  # a run started by hand in this folder keeps its files (RunDirBusyError names its pid)
+            try:
+                guard.acquire()
+            except RunDirBusyError as exc:  # a run started by hand in this folder keeps its files; the job fails
+                record.update(job=job, status="failed", error=str(exc))
+                _write_json(run_dir / JOB_FILE, record)
+                return record
             try:
                 moved = move_aside(run_dir, differs)
             finally:
