@@ -3,6 +3,7 @@ its episodes score what the README claims."""
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -28,7 +29,9 @@ def test_the_main_job_scores_what_the_readme_claims(tmp_path):
     count, threshold = CLAIM.search((ROOT / "README.md").read_text()).groups()
     count, threshold = WORDS[count], int(threshold)
     argv = with_overrides(readme_main_job()[1:], run_dir=tmp_path / "quickstart", progress="false")
-    done = subprocess.run([sys.executable, *argv], cwd=ROOT, capture_output=True, text=True, timeout=1800)
+    one_thread = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}  # beside the other test worker
+    done = subprocess.run([sys.executable, *argv], cwd=ROOT, env=one_thread, capture_output=True, text=True,
+                          timeout=2400)
     assert done.returncode == 0, done.stderr[-3000:]
     results = json.loads((tmp_path / "quickstart" / "results.json").read_text())
     returns = results["episode_returns"]
