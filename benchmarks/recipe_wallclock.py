@@ -5,7 +5,8 @@ the shooting family counts as one) runs at its DEFAULT settings for a short budg
 in this process, into a temporary run folder. Its ``results.json`` splits the wall-clock time by phase
 (``phase_seconds``: acting, model_fit, policy_update, evaluation, and a recipe's own, MB-MF's relabelling); while it
 runs, this script also notes the phase totals after every batch and the size of every model fit. From these it
-projects each phase to the full run (``--full-steps``, the paper's 200k) under the recipe's own schedule:
+projects each phase to the full run (``--full-steps``, the paper's 200k) under the recipe's own schedule (its
+``schedule(cfg, total_steps)``, a :class:`torchrl_mbrl.recipe.footprint.Plan`):
 
 - acting (env steps plus the policy or planner) and the rest (setup, bookkeeping, checkpoints): seconds per env step
   after the warm-up (the random phase), times the full run's remaining steps; the warm-up as measured; checkpoints
@@ -56,12 +57,14 @@ from unittest import mock
 import torch
 
 from timing import markdown_table
-from torchrl_mbrl.bench.config import find_recipes
-from torchrl_mbrl.bench.report import DISPLAY, display_name, paper_results
+from torchrl_mbrl.bench.config import Recipe, find_recipes
+from torchrl_mbrl.bench.report import paper_results
 from torchrl_mbrl.modules.gp import SparseGPWorldModel
-from torchrl_mbrl.record import ConfigError, Run, RunResults
+from torchrl_mbrl.recipe import ConfigError
+from torchrl_mbrl.recipe.footprint import Plan
+from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.record.timing import PHASES
-from torchrl_mbrl.suite import ENV_NAMES, env_spec
+from torchrl_mbrl.suite import ENV_NAMES
 from torchrl_mbrl.trainers import DynamicsTrainer
 
 DEFAULT_ENVS = ("Pendulum", "HalfCheetah")
@@ -143,109 +146,6 @@ def recording(measurement: Measurement):
             mock.patch.object(DynamicsTrainer, "fit", counted_trainer_fit), \
             mock.patch.object(SparseGPWorldModel, "fit", counted_gp_fit):
         yield
-
-
-# ---- each recipe's schedule ---------------------------------------------------------------------------------
-@dataclass
-class Plan:
-    """How a recipe spends a run: the short run's budget and the full run's batches, warm-up and model fits.
-
-    Batches ending by ``acting_from`` (the random phase) are acting's warm-up, those ending by ``rounds_from`` have
-    no updates (or updates of their own kind), and everything in batches ending by ``fixed_until`` happens once
-    (MB-MF's pretraining, GPS while its dynamics window fills): those parts are taken as measured.
-    """
-
-    budget: int
-    batches: list[tuple[int, int]]  # (start, end) of every batch of the full run
-    acting_from: int = 0
-    rounds_from: int = 0
-    fixed_until: int = 0
-    skips_last_round: bool = False  # no update after the last batch: nothing would use it
-    model_fit: str = "per_round"  # per_round | per_minibatch_step | per_row_evaluation
-    fit_rows: list[tuple[int, int | None]] = field(default_factory=list)  # per fit of the full run: (rows, newest)
-    checkpoint_every: int = 0
-
-
-def run_batches(total: int, random_steps: int = 0, frames_per_batch: int | None = None) -> list[tuple[int, int]]:
-    """The batches of a run (as ``Run.collect`` cuts them): the random phase, then ``frames_per_batch`` each."""
-    batches, step = [], 0
-    while step < total:
-        if step < random_steps:
-            end = min(random_steps, total)
-        elif frames_per_batch is None:
-            end = total
-        else:
-            end = min(random_steps + ((step - random_steps) // frames_per_batch + 1) * frames_per_batch, total)
-        batches.append((step, end))
-        step = end
-    return batches
-
-
-def stored_rows(batches: list[tuple[int, int]], added, capacity: int, *, newest: bool = False, skip_last: bool = False):
-    """``(rows fitted, newest rows)`` of the fit after each batch: ``added(i, start, end)`` rows stored per batch, the
-    buffer holding at most ``capacity``; ``newest``: the batch is passed to the fit apart from the buffer."""
-    fits, stored = [], 0
-    for i, (start, end) in enumerate(batches[:-1] if skip_last else batches):
-        new = added(i, start, end)
-        fits.append((min(stored, capacity) + new, new) if newest else (min(stored + new, capacity), None))
-        stored += new
-    return fits
-
-
-def plan_for(algo: str, cfg, recipe, full_steps: int) -> Plan:
-    """The schedule of ``algo`` at the settings ``cfg`` (its defaults, ``total_steps=full_steps``)."""
-    horizon = env_spec(cfg.env).horizon
-    every = getattr(cfg, "checkpoint_every", 0)
-    if algo in ("ppo", "trpo"):
-        fpb = cfg.frames_per_batch
-        return Plan(2 * fpb, run_batches(full_steps, 0, fpb), checkpoint_every=every)
-    if algo in ("sac", "td3", "svg"):  # updates start with the first batch ending after the warm-up
-        fpb, random_steps = cfg.frames_per_batch, getattr(cfg, "init_random_steps", 0)
-        warmup = max(random_steps, cfg.warmup_steps)
-        return Plan(math.ceil(warmup / fpb) * fpb + 2 * fpb, run_batches(full_steps, random_steps, fpb),
-                    acting_from=random_steps, rounds_from=warmup, checkpoint_every=every)
-    if algo in ("gt_rs", "gt_cem") or (algo == "ilqg" and cfg.model == "ground_truth"):  # planning on the true model
-        budget = {"gt_cem": 50, "gt_rs": 100}.get(algo, cfg.frames_per_batch)
-        return Plan(budget, run_batches(full_steps, 0, cfg.frames_per_batch), checkpoint_every=every)
-    if algo in ("rs", "pets_rs", "pets_cem", "ilqg"):  # refit after every batch, the random one included
-        random_steps, fpb = cfg.init_random_steps, cfg.frames_per_batch
-        batches = run_batches(full_steps, random_steps, fpb)
-        first_episode = getattr(cfg, "train_on", "all") == "first_episode"  # POPLIN: a batch's first episode only
-
-        def added(i, start, end):
-            return end - start if i == 0 or not first_episode else min(horizon, end - start)
-
-        newest = getattr(cfg, "holdout_from", "all") == "newest"
-        return Plan(random_steps + fpb, batches, acting_from=random_steps, model_fit="per_minibatch_step",
-                    fit_rows=stored_rows(batches, added, cfg.buffer_size, newest=newest), checkpoint_every=every)
-    if algo in ("me_trpo", "mb_mpo"):  # random paths, then per batch: refit on everything, policy phase, real paths
-        if algo == "me_trpo":
-            random_steps, fpb = cfg.random_paths * horizon, cfg.onpolicy_paths * horizon
-        else:
-            random_steps, fpb = cfg.init_random_steps, cfg.tasks * horizon
-        batches = run_batches(full_steps, random_steps, fpb)
-        return Plan(random_steps + fpb, batches, acting_from=random_steps, skips_last_round=True,
-                    model_fit="per_minibatch_step", checkpoint_every=every,
-                    fit_rows=stored_rows(batches, lambda i, s, e: e - s, cfg.buffer_size, skip_last=True))
-    if algo == "slbo":  # per stage: real steps, then model steps and TRPO updates, a fixed amount
-        return Plan(cfg.stage_steps, run_batches(full_steps, 0, cfg.stage_steps), checkpoint_every=every)
-    if algo == "gps":  # the dynamics prior's window of episodes fills in the first iterations: those happen once
-        fpb = cfg.steps_per_iteration
-        filling = math.ceil(cfg.dynamics_max_samples / max(1, fpb // horizon)) * fpb
-        return Plan(filling + fpb, run_batches(full_steps, 0, fpb), fixed_until=filling, checkpoint_every=every)
-    if algo == "pilco":  # per episode: a GP fit on the newest transitions, a policy search
-        batches = run_batches(full_steps, 0, horizon)
-        return Plan(3 * horizon, batches, model_fit="per_row_evaluation", checkpoint_every=every,
-                    fit_rows=stored_rows(batches, lambda i, s, e: e - s, cfg.max_transitions))
-    if algo == "mb_mf":  # pretraining once (random, MPC, cloning, DAgger), then PPO
-        schedule = recipe.module().Schedule.from_settings(cfg)
-        batches, step = [], 0
-        while step < full_steps:
-            batches.append((step, schedule.batch_end(step)))
-            step = batches[-1][1]
-        return Plan(schedule.ppo_start + cfg.frames_per_batch, batches, fixed_until=schedule.ppo_start,
-                    checkpoint_every=every)
-    raise ValueError(f"no schedule for the recipe {algo!r}: add it to plan_for")
 
 
 # ---- the projection -----------------------------------------------------------------------------------------
@@ -404,8 +304,8 @@ def _hours(seconds: float | None) -> str:
     return "n/a" if seconds is None else _number(seconds / 3600)
 
 
-def table(rows: list[tuple[Measurement, Projection | None]], full_steps: int, practical_hours: float,
-          threads: int) -> str:
+def table(rows: list[tuple[Measurement, Projection | None]], recipes: dict[str, Recipe], full_steps: int,
+          practical_hours: float, threads: int) -> str:
     paper = paper_results()["wall_clock_hours"]
     per_k = full_steps / 1000
     header = ["algorithm", "env", "short run", "acting / planning", "model fitting", "policy updates", "evaluation",
@@ -413,8 +313,8 @@ def table(rows: list[tuple[Measurement, Projection | None]], full_steps: int, pr
               f"practical on a 2-core CPU? (< {practical_hours:g} h)"]
     lines, notes = [], []
     for m, p in rows:
-        name = display_name(m.algorithm)
-        published = paper.get(m.algorithm, {}).get(m.env)
+        recipe = recipes[m.algorithm]
+        name, published = recipe.display_name, paper.get(recipe.paper_key, {}).get(m.env)
         paper_cell = "-" if published is None else f"{published:g}"
         if p is None:
             lines.append([name, m.env, f"{m.budget:,} steps", *["-"] * 7, "n/a", paper_cell, f"failed: {m.error}"])
@@ -457,7 +357,8 @@ def table(rows: list[tuple[Measurement, Projection | None]], full_steps: int, pr
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     recipes = find_recipes()
-    known = [a for a in DISPLAY if a in recipes] + sorted(set(recipes) - set(DISPLAY))
+    paper_order = {key: i for i, key in enumerate(paper_results()["table1"])}  # the paper's rows, then the others
+    known = sorted(recipes, key=lambda a: (paper_order.get(recipes[a].paper_key, len(paper_order)), a))
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algorithms", nargs="+", default=known, metavar="ALGO", help=f"default: all ({' '.join(known)})")
     parser.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS), metavar="ENV")
@@ -509,7 +410,7 @@ def run_all(args: argparse.Namespace, runs_dir: Path) -> None:
         recipe = args.recipes[algo]
         try:
             full = recipe.settings([f"env={env}", f"total_steps={args.full_steps}", "progress=false"])
-            plan = plan_for(algo, full, recipe, args.full_steps)
+            plan = recipe.plan(full, args.full_steps)
         except ConfigError as exc:
             rows.append((Measurement(algo, env, 0, error=f"invalid settings: {'; '.join(exc.problems)}"), None))
             continue
@@ -522,10 +423,10 @@ def run_all(args: argparse.Namespace, runs_dir: Path) -> None:
         rows.append((m, projection))
         if args.out:  # after every run: a long benchmark cut short keeps what it measured
             args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(table(rows, args.full_steps, args.practical_hours, args.threads))
+            args.out.write_text(table(rows, args.recipes, args.full_steps, args.practical_hours, args.threads))
             raw = [{**asdict(m), "projection": None if p is None else asdict(p)} for m, p in rows]
             args.out.with_suffix(".json").write_text(json.dumps(raw, indent=1, default=str))
-    print(table(rows, args.full_steps, args.practical_hours, args.threads))
+    print(table(rows, args.recipes, args.full_steps, args.practical_hours, args.threads))
 
 
 if __name__ == "__main__":

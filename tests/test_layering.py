@@ -11,8 +11,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 GENERIC = ["torchrl_mbrl", "torchrl_mbrl.collectors", "torchrl_mbrl.envs", "torchrl_mbrl.modules", "torchrl_mbrl.objectives",
-           "torchrl_mbrl.planners", "torchrl_mbrl.record", "torchrl_mbrl.trainers", "torchrl_mbrl.seeding",
-           "torchrl_mbrl.finite", "torchrl_mbrl.envs.dm_control"]
+           "torchrl_mbrl.planners", "torchrl_mbrl.recipe", "torchrl_mbrl.record", "torchrl_mbrl.trainers",
+           "torchrl_mbrl.seeding", "torchrl_mbrl.finite", "torchrl_mbrl.envs.dm_control"]
 
 
 @pytest.mark.parametrize("module", GENERIC)

@@ -27,15 +27,11 @@ continues exactly). On the -ET envs every episode runs the whole horizon (the or
 from __future__ import annotations
 
 import logging
+import math
 import os
-import time
 from dataclasses import dataclass
-from pathlib import Path
 
-import hydra
 import torch
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.envs import InitTracker, StepCounter, TransformedEnv
@@ -46,15 +42,13 @@ from torchrl_mbrl.modules import (
     LinearGaussianPolicy, PolicyPrior, SmoothedNoise, SwitchPolicy, init_lqr_controller,
 )
 from torchrl_mbrl.planners import QuadraticCost, adjust_step_multiplier, expected_cost, kl_constrained_lqr
-from torchrl_mbrl.record import (
-    METRIC_STREAMS, Run, RunResults, RunSettings, apply_env_overrides, check_config, command_line_keys, exit_on_config_error,
-    host_checks_enabled, setting,
-)
+from torchrl_mbrl.recipe import RunSettings, host_checks_enabled, recipe_main, setting
+from torchrl_mbrl.recipe.footprint import Plan, run_batches
+from torchrl_mbrl.record import METRIC_STREAMS, Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
 from torchrl_mbrl.trainers import GuidedPolicyTrainer
 
-HERE = Path(__file__).resolve().parent
 log = logging.getLogger(__name__)
 STEP_RULES = ("laplace", "mc")
 
@@ -183,6 +177,20 @@ def episodes(batch, horizon: int, key) -> torch.Tensor:
     return value.reshape(-1, horizon, *value.shape[1:]).double()
 
 
+# ---- the harness's view of this recipe: its name, its row in the paper, its schedule ----------------------------
+DISPLAY_NAME = "GPS"
+PAPER_KEY = "gps"
+
+
+def schedule(cfg: GPSSettings, total_steps: int) -> Plan:
+    """Iterations of ``steps_per_iteration``; the first ones, while the dynamics prior's window of
+    ``dynamics_max_samples`` episodes fills, happen once. A short run gets one iteration past them."""
+    fpb = cfg.steps_per_iteration
+    filling = math.ceil(cfg.dynamics_max_samples / max(1, fpb // env_spec(cfg.env).horizon)) * fpb
+    return Plan(filling + fpb, run_batches(total_steps, 0, fpb), fixed_until=filling,
+                checkpoint_every=cfg.checkpoint_every)
+
+
 def train(cfg: GPSSettings) -> RunResults:
     """One run; ``cfg`` as :func:`configure` leaves it (env overrides merged)."""
     run = Run.from_config({**cfg.to_dict(), "frames_per_batch": cfg.steps_per_iteration}, algorithm="gps")
@@ -239,9 +247,9 @@ def train(cfg: GPSSettings) -> RunResults:
         return sum(losses[-50:]) / max(1, len(losses[-50:]))  # the original's last logged average
 
     with run:
-        sampled_at = time.perf_counter()
+        acting_before = run.phase_seconds.get("acting", 0.0)
         for batch in run.collect(collector):
-            timings = {"sampling_s": time.perf_counter() - sampled_at}
+            timings = {"sampling_s": run.phase_seconds["acting"] - acting_before}  # the collector's, this iteration
             run.record(batch)
             steps = batch.get("step_count").reshape(-1, T)
             if bool((steps[:, 0] != 0).any()):
@@ -255,39 +263,39 @@ def train(cfg: GPSSettings) -> RunResults:
                 dynamics = dynamics_prior.fit(X, U)
             timings["dynamics_fit_s"] = fit_time.seconds
             metrics = {}
-            with run.timed("policy_update"):  # the C-step's local controllers and the S-step's network
-                start = time.perf_counter()
-                if first:  # catch the policy up with the initial controller
-                    metrics["gps/policy_loss"] = s_step(X, controller.controller)
-                with torch.no_grad():
-                    policy_mean = network(X).double()
-                linearization = policy_prior.fit(X, policy_mean, network.covariance.to(**like))
-                timings["s_step_s"] = time.perf_counter() - start
+            with run.timed("policy_update"):  # the C-step's local controllers and the S-step's network: sub-phases
+                with run.timed("s_step") as block:
+                    if first:  # catch the policy up with the initial controller
+                        metrics["gps/policy_loss"] = s_step(X, controller.controller)
+                    with torch.no_grad():
+                        policy_mean = network(X).double()
+                    linearization = policy_prior.fit(X, policy_mean, network.covariance.to(**like))
+                timings["s_step_s"] = block.seconds
 
-                start = time.perf_counter()
-                previous = progress["previous"]  # an Iteration itself in checkpoints from before its state_dict
-                if isinstance(previous, dict):
-                    previous = Iteration.from_state_dict(previous)
-                mc_cost = float(sample_costs.mean(0).sum())
-                if previous is not None:  # the step size from the previous step's predicted against actual improvement
-                    before = (previous.sample_cost if cfg.step_rule == "mc"
-                              else float(expected_cost(previous.policy_linearization, previous.dynamics, previous.cost).sum()))
-                    predicted = before - float(expected_cost(previous.controller, previous.dynamics, previous.cost).sum())
-                    actual = before - (mc_cost if cfg.step_rule == "mc"
-                                       else float(expected_cost(linearization, dynamics, cost).sum()))
-                    progress["step_mult"] = adjust_step_multiplier(predicted, actual, progress["step_mult"],
-                                                                   min_multiplier=cfg.min_step_mult, max_multiplier=cfg.max_step_mult)
-                c_step = kl_constrained_lqr(dynamics, cost, linearization, cfg.kl_step * progress["step_mult"] * T,
-                                            eta=progress["eta"], min_eta=cfg.min_eta, max_eta=cfg.max_eta,
-                                            max_iterations=cfg.eta_iterations, tolerance=cfg.kl_tolerance)
-                if not c_step.converged:
-                    log.warning("iteration %d: the dual search ended at KL %.3g for a bound of %.3g", progress["iteration"],
-                                c_step.kl, c_step.kl_step)
-                timings["c_step_s"] = time.perf_counter() - start
+                with run.timed("c_step") as block:
+                    previous = progress["previous"]  # an Iteration itself in checkpoints from before its state_dict
+                    if isinstance(previous, dict):
+                        previous = Iteration.from_state_dict(previous)
+                    mc_cost = float(sample_costs.mean(0).sum())
+                    if previous is not None:  # the step size from the previous step's predicted against actual improvement
+                        before = (previous.sample_cost if cfg.step_rule == "mc"
+                                  else float(expected_cost(previous.policy_linearization, previous.dynamics, previous.cost).sum()))
+                        predicted = before - float(expected_cost(previous.controller, previous.dynamics, previous.cost).sum())
+                        actual = before - (mc_cost if cfg.step_rule == "mc"
+                                           else float(expected_cost(linearization, dynamics, cost).sum()))
+                        progress["step_mult"] = adjust_step_multiplier(predicted, actual, progress["step_mult"],
+                                                                       min_multiplier=cfg.min_step_mult, max_multiplier=cfg.max_step_mult)
+                    c_step = kl_constrained_lqr(dynamics, cost, linearization, cfg.kl_step * progress["step_mult"] * T,
+                                                eta=progress["eta"], min_eta=cfg.min_eta, max_eta=cfg.max_eta,
+                                                max_iterations=cfg.eta_iterations, tolerance=cfg.kl_tolerance)
+                    if not c_step.converged:
+                        log.warning("iteration %d: the dual search ended at KL %.3g for a bound of %.3g", progress["iteration"],
+                                    c_step.kl, c_step.kl_step)
+                timings["c_step_s"] = block.seconds
 
-                start = time.perf_counter()
-                metrics["gps/policy_loss"] = s_step(X, c_step.controller)
-                timings["s_step_s"] += time.perf_counter() - start
+                with run.timed("s_step") as block:
+                    metrics["gps/policy_loss"] = s_step(X, c_step.controller)
+                timings["s_step_s"] += block.seconds
 
             controller.load(c_step.controller)
             progress.update(iteration=progress["iteration"] + 1, eta=c_step.eta,
@@ -301,21 +309,11 @@ def train(cfg: GPSSettings) -> RunResults:
                             "gps/sample_cost": mc_cost, **{f"time/{k}": v for k, v in timings.items()}})
             run.log(metrics)
             run.end_of_batch(state)
-            sampled_at = time.perf_counter()
+            acting_before = run.phase_seconds["acting"]
         return run.close(collector, state)
 
 
-def configure(cfg: DictConfig, command_line: list[str] = ()) -> GPSSettings:
-    """The config with its ``env_overrides.yaml`` entry for ``cfg.env`` merged in, except the keys the command
-    line set; validated (every key's type, range and choices, one message per bad key)."""
-    cfg = apply_env_overrides(cfg, HERE / "env_overrides.yaml", explicit=command_line_keys(command_line))
-    return check_config(cfg, GPSSettings, name="gps")
-
-
-@hydra.main(config_path=".", config_name="config", version_base=None)
-def main(cfg: DictConfig) -> None:
-    with exit_on_config_error():  # bad settings: one line per key, exit status 2
-        train(configure(cfg, HydraConfig.get().overrides.task))
+configure, main = recipe_main(train, GPSSettings, __file__)
 
 
 if __name__ == "__main__":

@@ -19,12 +19,8 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from pathlib import Path
 
-import hydra
 import torch
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import InitTracker, TransformedEnv
@@ -33,14 +29,13 @@ from torchrl_mbrl.envs import RewardFunction
 from torchrl_mbrl.envs.derivatives import LINEARIZATIONS, linearization_method
 from torchrl_mbrl.modules import ACTIVATIONS, EnsembleWorldModel
 from torchrl_mbrl.planners import DampingSchedule, ILQRPlanner
-from torchrl_mbrl.record import (
-    Run, RunResults, RunSettings, apply_env_overrides, check_config, command_line_keys, exit_on_config_error, setting,
-)
+from torchrl_mbrl.recipe import RunSettings, recipe_main, setting
+from torchrl_mbrl.recipe.footprint import Plan, run_batches, stored_rows
+from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, ground_truth_dynamics, make_env
 from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
 
-HERE = Path(__file__).resolve().parent
 log = logging.getLogger(__name__)
 MODELS = ("ground_truth", "ensemble")
 
@@ -111,6 +106,23 @@ def make_planner(cfg: ILQGSettings, model, env, seed: int) -> ILQRPlanner:
     )
 
 
+# ---- the harness's view of this recipe: its name, its row in the paper, its schedule ----------------------------
+DISPLAY_NAME = "iLQG"
+PAPER_KEY = "ilqg"
+
+
+def schedule(cfg: ILQGSettings, total_steps: int) -> Plan:
+    """On the true model: batches of ``frames_per_batch`` from step 0, a short run of one. With the ensemble: the
+    random phase, then batches of ``frames_per_batch``, the ensemble refitted on every stored row after each."""
+    fpb = cfg.frames_per_batch
+    if cfg.model == "ground_truth":
+        return Plan(fpb, run_batches(total_steps, 0, fpb), checkpoint_every=cfg.checkpoint_every)
+    batches = run_batches(total_steps, cfg.init_random_steps, fpb)
+    return Plan(cfg.init_random_steps + fpb, batches, acting_from=cfg.init_random_steps, model_fit="per_minibatch_step",
+                fit_rows=stored_rows(batches, lambda i, start, end: end - start, cfg.buffer_size),
+                checkpoint_every=cfg.checkpoint_every)
+
+
 def train(cfg: ILQGSettings) -> RunResults:
     """One run; ``cfg`` as :func:`configure` leaves it (env overrides merged)."""
     learned = cfg.model == "ensemble"
@@ -179,17 +191,7 @@ def train(cfg: ILQGSettings) -> RunResults:
         return run.close(collector, state)
 
 
-def configure(cfg: DictConfig, command_line: list[str] = ()) -> ILQGSettings:
-    """The config with its ``env_overrides.yaml`` entry for ``cfg.env`` merged in, except the keys the command
-    line set; validated (every key's type, range and choices, one message per bad key)."""
-    cfg = apply_env_overrides(cfg, HERE / "env_overrides.yaml", explicit=command_line_keys(command_line))
-    return check_config(cfg, ILQGSettings, name="ilqg")
-
-
-@hydra.main(config_path=".", config_name="config", version_base=None)
-def main(cfg: DictConfig) -> None:
-    with exit_on_config_error():  # bad settings: one line per key, exit status 2
-        train(configure(cfg, HydraConfig.get().overrides.task))
+configure, main = recipe_main(train, ILQGSettings, __file__)
 
 
 if __name__ == "__main__":

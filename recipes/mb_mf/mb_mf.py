@@ -29,21 +29,23 @@ policy_update: cloning and PPO, evaluation, relabelling); writes ``run_dir/resul
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 import math
-import time
 from dataclasses import dataclass
 
-import hydra
 import torch
-from omegaconf import DictConfig
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import ClipTransform, InitTracker, TransformedEnv
 
-from torchrl_mbrl.modules import ACTIVATIONS, EnsembleWorldModel, RunningMoments, SwitchPolicy, gaussian_actor, reset_log_std, value_network
+from torchrl_mbrl.modules import (
+    ACTIVATIONS, EnsembleWorldModel, RunningMoments, SwitchPolicy, gaussian_actor, reset_log_std, value_network,
+)
 from torchrl_mbrl.planners import MPCPlanner, RandomShootingOptimizer
-from torchrl_mbrl.record import ClipPPOSettings, Run, RunResults, check_config, exit_on_config_error, setting
+from torchrl_mbrl.recipe import ClipPPOSettings, options, recipe_main, setting
+from torchrl_mbrl.recipe.footprint import Plan, cut_batches
+from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, imagined_env, make_env
 from torchrl_mbrl.trainers import BehaviourCloning, DynamicsTrainer, PPOTrainer, drop_nonfinite, expert_actions
@@ -57,7 +59,7 @@ DAGGER_ACTORS = ("initial", "distilled")  # who plays DAgger's episodes: the unt
 @dataclass
 class MBMFSettings(ClipPPOSettings):
     """The keys of ``config.yaml``: their types, ranges and choices (the values are the YAML's); the PPO
-    phase's are :class:`~torchrl_mbrl.record.ClipPPOSettings` (``hidden_sizes`` etc. are the policy's)."""
+    phase's are :class:`~torchrl_mbrl.recipe.ClipPPOSettings` (``hidden_sizes`` etc. are the policy's)."""
 
     env: str = setting(choices=ENV_NAMES)
     # the model-based phase
@@ -163,6 +165,19 @@ class Schedule:
                         self.ppo_batch)
 
 
+# ---- the harness's view of this recipe: its name, its row in the paper, its schedule ----------------------------
+DISPLAY_NAME = "MB-MF"
+PAPER_KEY = "mb_mf"
+
+
+def schedule(cfg: MBMFSettings, total_steps: int) -> Plan:
+    """The batches of :class:`Schedule`; the pretraining (random, MPC, cloning, DAgger) happens once, then PPO. A
+    short run gets one PPO batch."""
+    phases = dataclasses.replace(Schedule.from_settings(cfg), total=total_steps)
+    return Plan(phases.ppo_start + cfg.frames_per_batch, cut_batches(total_steps, phases.batch_end),
+                fixed_until=phases.ppo_start, checkpoint_every=cfg.checkpoint_every)
+
+
 def train(cfg: MBMFSettings) -> RunResults:
     """One MB-MF run; ``cfg`` as :func:`configure` leaves it (validated)."""
     schedule = Schedule.from_settings(cfg)
@@ -202,7 +217,7 @@ def train(cfg: MBMFSettings) -> RunResults:
     critic = value_network(spec.observation_dim, **sizes).to(device)
     cloning = BehaviourCloning(actor, lr=cfg.bc_lr, batch_size=cfg.bc_batch_size, epochs=cfg.bc_epochs,
                                validation_ratio=cfg.bc_validation_ratio, seed=cloning_seed)
-    ppo = PPOTrainer(actor, critic, **cfg.ppo_options())
+    ppo = PPOTrainer(actor, critic, **options(cfg, PPOTrainer))
     eval_env = make_env(cfg.env, seed=eval_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise,
                         device=device) if cfg.eval_episodes else None
 
@@ -245,7 +260,7 @@ def train(cfg: MBMFSettings) -> RunResults:
         collector.update_policy_weights_()
 
     with run:
-        tick = time.perf_counter()
+        tick = run.elapsed  # the run's clock: each MB-MF phase's seconds, collection and updates together
         for batch in run.collect(collector, batch_end=schedule.batch_end):
             run.record(batch)
             phase, step = schedule.phase(run.env_steps - 1), run.env_steps
@@ -281,24 +296,15 @@ def train(cfg: MBMFSettings) -> RunResults:
             if step == schedule.ppo_start and phase != "ppo":  # pretraining done: PPO from the clone
                 # with no gradient on it (cloning leaves none, PPO clears any), as a resume from this checkpoint has
                 hand_over_to("actor")
-            now = time.perf_counter()
-            key = f"{phase}_s"
-            run.results.metrics[key] = run.results.metrics.get(key, 0.0) + now - tick  # collection + updates
+            now = run.elapsed
+            run.add_to_summary(f"{phase}_s", now - tick)  # collection + updates
             tick = now
             run.log(metrics)
             run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)
 
 
-def configure(cfg: DictConfig, command_line: list[str] = ()) -> MBMFSettings:
-    """The composed config, validated: every key's type, range and choices (one message per bad key)."""
-    return check_config(cfg, MBMFSettings, name="mb_mf")
-
-
-@hydra.main(config_path=".", config_name="config", version_base=None)
-def main(cfg: DictConfig) -> None:
-    with exit_on_config_error():  # bad settings: one line per key, exit status 2
-        train(configure(cfg))
+configure, main = recipe_main(train, MBMFSettings, __file__)
 
 
 if __name__ == "__main__":

@@ -25,12 +25,9 @@ finished run as if it had been the budget).
 from __future__ import annotations
 
 import logging
-import time
 from dataclasses import dataclass
 
-import hydra
 import torch
-from omegaconf import DictConfig
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import InitTracker, TransformedEnv
@@ -40,7 +37,9 @@ from torchrl_mbrl.collectors import ImaginedCollector, InitialStateSampler, drop
 from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import EnsembleWorldModel, LinearFeatureBaseline, TaskCyclingPolicy, gaussian_actor
 from torchrl_mbrl.objectives import MAMLTRPOLoss
-from torchrl_mbrl.record import EnsembleDynaSettings, Run, RunResults, check_config, exit_on_config_error, setting
+from torchrl_mbrl.recipe import EnsembleDynaSettings, options, recipe_main, setting
+from torchrl_mbrl.recipe.footprint import Plan, run_batches, stored_rows
+from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, imagined_env, make_env
 from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
@@ -52,7 +51,7 @@ log = logging.getLogger(__name__)
 class MBMPOSettings(EnsembleDynaSettings):
     """The keys of ``config.yaml``: their types, ranges and choices (the values are the YAML's); the policy's and
     TRPO's and the ensemble's are
-    :class:`~torchrl_mbrl.record.EnsembleDynaSettings`."""
+    :class:`~torchrl_mbrl.recipe.EnsembleDynaSettings`."""
 
     env: str = setting(choices=ENV_NAMES)
     init_random_steps: int = setting(ge=0)
@@ -98,6 +97,21 @@ def task_advantages(batch, baseline: LinearFeatureBaseline, tasks: int, *, gamma
     return batch
 
 
+# ---- the harness's view of this recipe: its name, its row in the paper, its schedule ----------------------------
+DISPLAY_NAME = "MB-MPO"
+PAPER_KEY = "mb_mpo"
+
+
+def schedule(cfg: MBMPOSettings, total_steps: int) -> Plan:
+    """The random phase, then batches of one path per task; after every batch but the last, the ensemble refitted
+    on every stored row and a meta-policy phase."""
+    random_steps, fpb = cfg.init_random_steps, cfg.tasks * env_spec(cfg.env).horizon
+    batches = run_batches(total_steps, random_steps, fpb)
+    return Plan(random_steps + fpb, batches, acting_from=random_steps, skips_last_round=True,
+                model_fit="per_minibatch_step", checkpoint_every=cfg.checkpoint_every,
+                fit_rows=stored_rows(batches, lambda i, start, end: end - start, cfg.buffer_size, skip_last=True))
+
+
 def train(cfg: MBMPOSettings) -> RunResults:
     """One MB-MPO run; ``cfg`` as :func:`configure` leaves it (validated)."""
     spec = env_spec(cfg.env)
@@ -124,8 +138,7 @@ def train(cfg: MBMPOSettings) -> RunResults:
     actor = gaussian_actor(spec.observation_dim, spec.action_dim, hidden_sizes=tuple(cfg.policy_hidden_sizes),
                            activation=cfg.policy_activation, init_log_std=cfg.init_log_std).to(device)
     behaviour = TaskCyclingPolicy(actor)  # task k's adapted parameters for the k-th real path of a batch
-    loss = MAMLTRPOLoss(actor, inner_lr=cfg.inner_lr, first_order=cfg.first_order, backtrack_ratio=cfg.backtrack_ratio,
-                        **cfg.trpo_options())
+    loss = MAMLTRPOLoss(actor, **options(cfg, MAMLTRPOLoss))
     baseline = LinearFeatureBaseline(spec.observation_dim, reg_coeff=cfg.baseline_reg)
 
     # imagination: rollouts_per_task rows per task, each task on its member for the whole rollout
@@ -159,22 +172,22 @@ def train(cfg: MBMPOSettings) -> RunResults:
         timing = {"time/imagination_s": 0.0, "time/adaptation_s": 0.0, "time/outer_step_s": 0.0}
         kls, pre_returns, post_returns, rejected = [], [], [], 0
         adapted = None
-        for _ in range(cfg.maml_steps):
-            start = time.perf_counter()
-            pre, dropped = imagine("MB-MPO pre-adaptation imagination")  # the meta-policy on each task's member
-            timing["time/imagination_s"] += time.perf_counter() - start
-            start = time.perf_counter()
-            adapted = loss.adapt(by_task(pre))  # one policy-gradient step per task
-            timing["time/adaptation_s"] += time.perf_counter() - start
-            start = time.perf_counter()
-            post, dropped_post = imagine("MB-MPO post-adaptation imagination", task_params=adapted)
+        for _ in range(cfg.maml_steps):  # sub-phases of the policy update
+            with run.timed("imagination") as block:
+                pre, dropped = imagine("MB-MPO pre-adaptation imagination")  # the meta-policy on each task's member
+            timing["time/imagination_s"] += block.seconds
+            with run.timed("adaptation") as block:
+                adapted = loss.adapt(by_task(pre))  # one policy-gradient step per task
+            timing["time/adaptation_s"] += block.seconds
+            with run.timed("imagination") as block:
+                post, dropped_post = imagine("MB-MPO post-adaptation imagination", task_params=adapted)
             rejected += dropped + dropped_post
-            timing["time/imagination_s"] += time.perf_counter() - start
-            start = time.perf_counter()
-            stats = loss.update(by_task(pre), by_task(post))  # the outer step, through the inner one
-            check_finite("MB-MPO meta step", pre_advantage=pre.get("advantage"), post_advantage=post.get("advantage"),
-                         actor=actor, adapted=adapted)
-            timing["time/outer_step_s"] += time.perf_counter() - start
+            timing["time/imagination_s"] += block.seconds
+            with run.timed("outer_step") as block:
+                stats = loss.update(by_task(pre), by_task(post))  # the outer step, through the inner one
+                check_finite("MB-MPO meta step", pre_advantage=pre.get("advantage"),
+                             post_advantage=post.get("advantage"), actor=actor, adapted=adapted)
+            timing["time/outer_step_s"] += block.seconds
             kls.append(float(stats["kl"]))
             pre_returns.append(float(pre.get(("next", "reward")).sum(-2).mean()))
             post_returns.append(float(post.get(("next", "reward")).sum(-2).mean()))
@@ -222,15 +235,7 @@ def train(cfg: MBMPOSettings) -> RunResults:
         return run.close(collector, state)
 
 
-def configure(cfg: DictConfig, command_line: list[str] = ()) -> MBMPOSettings:
-    """The composed config, validated: every key's type, range and choices (one message per bad key)."""
-    return check_config(cfg, MBMPOSettings, name="mb_mpo")
-
-
-@hydra.main(config_path=".", config_name="config", version_base=None)
-def main(cfg: DictConfig) -> None:
-    with exit_on_config_error():  # bad settings: one line per key, exit status 2
-        train(configure(cfg))
+configure, main = recipe_main(train, MBMPOSettings, __file__)
 
 
 if __name__ == "__main__":

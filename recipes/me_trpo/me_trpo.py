@@ -23,14 +23,9 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from dataclasses import dataclass
-from pathlib import Path
 
-import hydra
 import torch
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import ValueEstimators
@@ -39,14 +34,13 @@ from torchrl_mbrl.collectors import MEMBER_MODES, ImaginedCollector, InitialStat
 from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import EnsembleWorldModel, LinearFeatureBaseline, gaussian_actor, reset_log_std
 from torchrl_mbrl.objectives import TRPOLoss
-from torchrl_mbrl.record import (
-    EnsembleDynaSettings, Run, RunResults, apply_env_overrides, check_config, command_line_keys, exit_on_config_error, setting,
-)
+from torchrl_mbrl.recipe import EnsembleDynaSettings, options, recipe_main, setting
+from torchrl_mbrl.recipe.footprint import Plan, run_batches, stored_rows
+from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, imagined_env, make_env
 from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
 
-HERE = Path(__file__).resolve().parent
 log = logging.getLogger(__name__)
 
 
@@ -54,7 +48,7 @@ log = logging.getLogger(__name__)
 class METRPOSettings(EnsembleDynaSettings):
     """The keys of ``config.yaml``: their types, ranges and choices (the values are the YAML's); the policy's and
     TRPO's and the ensemble's are
-    :class:`~torchrl_mbrl.record.EnsembleDynaSettings`."""
+    :class:`~torchrl_mbrl.recipe.EnsembleDynaSettings`."""
 
     env: str = setting(choices=ENV_NAMES)
     random_paths: int = setting(ge=0)
@@ -100,6 +94,22 @@ def imagined_rollouts(imagined_steps: int, parallel_rollouts: int, horizon: int)
     return width * math.ceil(imagined_steps / (width * horizon))
 
 
+# ---- the harness's view of this recipe: its name, its row in the paper, its schedule ----------------------------
+DISPLAY_NAME = "ME-TRPO"
+PAPER_KEY = "me_trpo"
+
+
+def schedule(cfg: METRPOSettings, total_steps: int) -> Plan:
+    """``random_paths`` random paths, then batches of ``onpolicy_paths`` paths; after every batch but the last, the
+    ensemble refitted on every stored row and a policy phase."""
+    horizon = env_spec(cfg.env).horizon
+    random_steps, fpb = cfg.random_paths * horizon, cfg.onpolicy_paths * horizon
+    batches = run_batches(total_steps, random_steps, fpb)
+    return Plan(random_steps + fpb, batches, acting_from=random_steps, skips_last_round=True,
+                model_fit="per_minibatch_step", checkpoint_every=cfg.checkpoint_every,
+                fit_rows=stored_rows(batches, lambda i, start, end: end - start, cfg.buffer_size, skip_last=True))
+
+
 def train(cfg: METRPOSettings) -> RunResults:
     """One ME-TRPO run; ``cfg`` as :func:`configure` leaves it (env overrides merged, validated)."""
     horizon = env_spec(cfg.env).horizon
@@ -131,7 +141,7 @@ def train(cfg: METRPOSettings) -> RunResults:
     actor = gaussian_actor(spec.observation_dim, spec.action_dim, hidden_sizes=tuple(cfg.policy_hidden_sizes),
                            activation=cfg.policy_activation, init_log_std=cfg.init_log_std).to(device)
     baseline = LinearFeatureBaseline(spec.observation_dim, reg_coeff=cfg.baseline_reg).to(device)
-    loss = TRPOLoss(actor, baseline, accept_ratio=cfg.accept_ratio, **cfg.trpo_options())
+    loss = TRPOLoss(actor, baseline, **options(cfg, TRPOLoss))
     loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
 
     # imagination: the env's reward, no termination, starts from the true initial distribution
@@ -147,21 +157,21 @@ def train(cfg: METRPOSettings) -> RunResults:
     def policy_phase() -> dict[str, float]:
         """``trpo_iterations`` TRPO steps, each on a fresh imagined batch."""
         kls, returns, imagination_s, update_s, rejected = [], [], 0.0, 0.0, 0
-        for _ in range(cfg.trpo_iterations):
-            start = time.perf_counter()
-            # a rollout the model made non-finite would make GAE, the baseline's fit and the step NaN
-            batch, dropped = drop_nonfinite_rollouts(source.rollout(), phase="ME-TRPO policy phase", model=model)
+        for _ in range(cfg.trpo_iterations):  # sub-phases of the policy update
+            with run.timed("imagination") as imagination:
+                # a rollout the model made non-finite would make GAE, the baseline's fit and the step NaN
+                batch, dropped = drop_nonfinite_rollouts(source.rollout(), phase="ME-TRPO policy phase", model=model)
             rejected += dropped
-            imagination_s += time.perf_counter() - start
-            start = time.perf_counter()
-            batch.set(("next", "terminated"), batch.get(("next", "done")).clone())  # rllab: no bootstrap at path ends
-            with torch.no_grad():
-                loss.value_estimator(batch)  # GAE on the baseline fitted to the previous batch
-            stats = loss.update_actor(batch)
-            baseline.fit(batch)  # on GAE's targets (advantage + baseline), as the original's sampler did
-            # a NaN advantage would have the step rejected silently, freezing the policy: stop here instead
-            check_finite("ME-TRPO TRPO step", advantage=batch.get("advantage"), actor=actor, baseline=baseline)
-            update_s += time.perf_counter() - start
+            imagination_s += imagination.seconds
+            with run.timed("trpo_step") as step:
+                batch.set(("next", "terminated"), batch.get(("next", "done")).clone())  # rllab: no bootstrap at path ends
+                with torch.no_grad():
+                    loss.value_estimator(batch)  # GAE on the baseline fitted to the previous batch
+                stats = loss.update_actor(batch)
+                baseline.fit(batch)  # on GAE's targets (advantage + baseline), as the original's sampler did
+                # a NaN advantage would have the step rejected silently, freezing the policy: stop here instead
+                check_finite("ME-TRPO TRPO step", advantage=batch.get("advantage"), actor=actor, baseline=baseline)
+            update_s += step.seconds
             kls.append(float(stats["kl"]))
             returns.append(float(batch.get(("next", "reward")).sum(-2).mean()))
         return {"train/kl": sum(kls) / len(kls), "imagined/return": returns[-1], "imagined/rejected_rollouts": rejected,
@@ -211,17 +221,7 @@ def train(cfg: METRPOSettings) -> RunResults:
         return run.close(collector, state)
 
 
-def configure(cfg: DictConfig, command_line: list[str] = ()) -> METRPOSettings:
-    """The config with its ``env_overrides.yaml`` entry for ``cfg.env`` merged in, except the keys the command
-    line set; validated (every key's type, range and choices, one message per bad key)."""
-    cfg = apply_env_overrides(cfg, HERE / "env_overrides.yaml", explicit=command_line_keys(command_line))
-    return check_config(cfg, METRPOSettings, name="me_trpo")
-
-
-@hydra.main(config_path=".", config_name="config", version_base=None)
-def main(cfg: DictConfig) -> None:
-    with exit_on_config_error():  # bad settings: one line per key, exit status 2
-        train(configure(cfg, HydraConfig.get().overrides.task))
+configure, main = recipe_main(train, METRPOSettings, __file__)
 
 
 if __name__ == "__main__":

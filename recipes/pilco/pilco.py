@@ -25,9 +25,7 @@ import logging
 import math
 from dataclasses import dataclass
 
-import hydra
 import torch
-from omegaconf import DictConfig
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -36,7 +34,9 @@ from torchrl.modules.models.rbf_controller import RBFController
 from torchrl_mbrl.envs import RewardFunction
 from torchrl_mbrl.modules import SparseGPWorldModel, minimize_keep_best, moment_controller_actor
 from torchrl_mbrl.objectives import PILCOLoss
-from torchrl_mbrl.record import Run, RunResults, RunSettings, check_config, exit_on_config_error, setting
+from torchrl_mbrl.recipe import RunSettings, recipe_main, setting
+from torchrl_mbrl.recipe.footprint import Plan, run_batches, stored_rows
+from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
 from torchrl_mbrl.trainers import drop_nonfinite
@@ -97,6 +97,20 @@ def search_policy(loss: PILCOLoss, start: TensorDict, iterations: int) -> tuple[
     return -best * loss.horizon, evaluations
 
 
+# ---- the harness's view of this recipe: its name, its row in the paper, its schedule ----------------------------
+DISPLAY_NAME = "PILCO"
+PAPER_KEY = "pilco"
+
+
+def schedule(cfg: PILCOSettings, total_steps: int) -> Plan:
+    """Per episode: a GP fit on the newest ``max_transitions`` transitions, then a policy search; a short run of
+    three episodes."""
+    horizon = env_spec(cfg.env).horizon
+    batches = run_batches(total_steps, 0, horizon)
+    return Plan(3 * horizon, batches, model_fit="per_row_evaluation", checkpoint_every=cfg.checkpoint_every,
+                fit_rows=stored_rows(batches, lambda i, start, end: end - start, cfg.max_transitions))
+
+
 def train(cfg: PILCOSettings) -> RunResults:
     spec = env_spec(cfg.env)
     horizon = spec.horizon
@@ -142,15 +156,7 @@ def train(cfg: PILCOSettings) -> RunResults:
         return run.close(collector, state)
 
 
-def configure(cfg: DictConfig, command_line: list[str] = ()) -> PILCOSettings:
-    """The composed config, validated: every key's type, range and choices (one message per bad key)."""
-    return check_config(cfg, PILCOSettings, name="pilco")
-
-
-@hydra.main(config_path=".", config_name="config", version_base=None)
-def main(cfg: DictConfig) -> None:
-    with exit_on_config_error():  # bad settings: one line per key, exit status 2
-        train(configure(cfg))
+configure, main = recipe_main(train, PILCOSettings, __file__)
 
 
 if __name__ == "__main__":

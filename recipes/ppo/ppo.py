@@ -17,14 +17,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import hydra
 import torch
-from omegaconf import DictConfig
 from torchrl.collectors import Collector
 from torchrl.envs import ClipTransform, TransformedEnv
 
 from torchrl_mbrl.modules import RunningMoments, gaussian_actor, value_network
-from torchrl_mbrl.record import ClipPPOSettings, Run, RunResults, check_config, exit_on_config_error, setting
+from torchrl_mbrl.recipe import ClipPPOSettings, options, recipe_main, setting
+from torchrl_mbrl.recipe.footprint import Plan, run_batches
+from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, make_env
 from torchrl_mbrl.trainers import PPOTrainer, drop_nonfinite
 
@@ -32,13 +32,24 @@ from torchrl_mbrl.trainers import PPOTrainer, drop_nonfinite
 @dataclass
 class PPOSettings(ClipPPOSettings):
     """The keys of ``config.yaml``: their types and ranges (the values are the YAML's); the shared ones are
-    :class:`~torchrl_mbrl.record.ClipPPOSettings`."""
+    :class:`~torchrl_mbrl.recipe.ClipPPOSettings`."""
 
     env: str = setting(choices=ENV_NAMES)
 
     def relations(self):
         yield from super().relations()
         yield from episode_budget_problems(self.env, self.total_steps)
+
+
+# ---- the harness's view of this recipe: its name, its row in the paper, its schedule ----------------------------
+DISPLAY_NAME = "PPO"
+PAPER_KEY = "ppo"
+
+
+def schedule(cfg: PPOSettings, total_steps: int) -> Plan:
+    """Batches of ``frames_per_batch`` on-policy steps, the updates after each; a short run of two batches."""
+    return Plan(2 * cfg.frames_per_batch, run_batches(total_steps, 0, cfg.frames_per_batch),
+                checkpoint_every=cfg.checkpoint_every)
 
 
 def train(cfg: PPOSettings) -> RunResults:
@@ -57,7 +68,7 @@ def train(cfg: PPOSettings) -> RunResults:
     actor = gaussian_actor(spec.observation_dim, spec.action_dim, init_log_std=cfg.init_log_std, **sizes).to(device)
     critic = value_network(spec.observation_dim, **sizes).to(device)
     # ClipPPOLoss and GAE, one Adam each for the policy (decaying lr) and the value net (MBBL's betas)
-    ppo = PPOTrainer(actor, critic, **cfg.ppo_options())
+    ppo = PPOTrainer(actor, critic, **options(cfg, PPOTrainer))
 
     collector = Collector(env, run.time_actions(actor), frames_per_batch=run.collector_frames, total_frames=-1, device=device)
     state = {"actor": actor, "critic": critic, "ppo": ppo, "moments": moments, "env": env}
@@ -77,15 +88,7 @@ def train(cfg: PPOSettings) -> RunResults:
         return run.close(collector, state)
 
 
-def configure(cfg: DictConfig, command_line: list[str] = ()) -> PPOSettings:
-    """The composed config, validated: every key's type, range and choices (one message per bad key)."""
-    return check_config(cfg, PPOSettings, name="ppo")
-
-
-@hydra.main(config_path=".", config_name="config", version_base=None)
-def main(cfg: DictConfig) -> None:
-    with exit_on_config_error():  # bad settings: one line per key, exit status 2
-        train(configure(cfg))
+configure, main = recipe_main(train, PPOSettings, __file__)
 
 
 if __name__ == "__main__":

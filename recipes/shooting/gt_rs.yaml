@@ -20,11 +20,6 @@ gt_protocol: per_transition  # MBBL's: each imagined transition from its observa
 # planner: random shooting, U(-1, 1) candidate sequences
 optimizer: random_shooting  # cem | random_shooting
 population: 1000
-num_elites: 1               # (CEM only)
-cem_iterations: 1
-cem_alpha: 0.1
-cem_init_variance: 0.25
-cem_min_variance: 1.0e-3
 horizon: 10
 autocast: false             # true: bfloat16 model forward while planning (ImaginedEnv's autocast)
 

@@ -34,11 +34,6 @@ buffer_size: 200000
 # planner: random shooting, U(-1, 1) candidate sequences
 optimizer: random_shooting  # cem | random_shooting
 population: 2500
-num_elites: 1               # (CEM only)
-cem_iterations: 1
-cem_alpha: 0.1
-cem_init_variance: 0.25
-cem_min_variance: 1.0e-3
 horizon: 30
 autocast: false             # true: bfloat16 model forward while planning (ImaginedEnv's autocast)
 

@@ -34,11 +34,6 @@ buffer_size: 100000         # MBBL's replay buffer (it evicts the oldest; MBBL s
 # planner: random shooting, U(-1, 1) candidate sequences
 optimizer: random_shooting  # cem | random_shooting
 population: 1000
-num_elites: 1               # (CEM only)
-cem_iterations: 1
-cem_alpha: 0.1
-cem_init_variance: 0.25
-cem_min_variance: 1.0e-3
 horizon: 10
 autocast: false             # true: bfloat16 model forward while planning (ImaginedEnv's autocast)
 

@@ -18,12 +18,8 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from pathlib import Path
 
-import hydra
 import torch
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase, InitTracker, TransformedEnv
@@ -37,14 +33,13 @@ from torchrl_mbrl.envs.mujoco_sim import MujocoSimulator
 from torchrl_mbrl.modules import PROPAGATIONS, EnsembleWorldModel
 from torchrl_mbrl.modules.activations import ACTIVATIONS
 from torchrl_mbrl.planners import CEMOptimizer, MPCPlanner, RandomShootingOptimizer
-from torchrl_mbrl.record import (
-    Run, RunResults, RunSettings, apply_env_overrides, check_config, command_line_keys, exit_on_config_error, setting,
-)
+from torchrl_mbrl.recipe import RunSettings, recipe_main, setting
+from torchrl_mbrl.recipe.footprint import Plan, run_batches, stored_rows
+from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, ground_truth_dynamics, make_env
 from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
 
-HERE = Path(__file__).resolve().parent
 log = logging.getLogger(__name__)
 VARIANTS = ("rs", "pets_rs", "pets_cem", "gt_rs", "gt_cem")
 MODELS = ("probabilistic", "deterministic", "ground_truth")
@@ -52,14 +47,22 @@ REWARDS = ("auto", "analytic", "learned")
 OPTIMIZERS = ("cem", "random_shooting")
 HOLDOUT_SOURCES = ("all", "newest")  # the whole buffer, or the newest batch only (MBBL's RS)
 TRAINING_DATA = ("all", "first_episode")  # what of a planned batch is stored: all of it, or its first episode (PETS)
-# the learned model's keys: the ground-truth variants' configs leave them out
-MODEL_KEYS = ("num_members", "hidden_sizes", "activation", "weight_decay", "propagation", "sample_aleatoric",
-              "whiten_targets", "model_lr", "model_batch_size", "model_epochs", "holdout_ratio", "max_holdout",
-              "holdout_from", "early_stopping", "train_on", "buffer_size", "init_random_steps")
 
 
 def _is_task(name: str) -> bool:
     return name in ENV_NAMES or (name.startswith("dmc/") and "-" in name)
+
+
+# the learned model's keys, needed where a model is learned (the ground-truth configs leave them out)
+def _learns_model(cfg: ShootingSettings) -> str | None:
+    """model=probabilistic or deterministic"""
+    return f"model={cfg.model} learns a model" if cfg.model != "ground_truth" else None
+
+
+# CEM's keys, needed where CEM plans (random shooting's configs leave them out, and it ignores them)
+def _plans_with_cem(cfg: ShootingSettings) -> str | None:
+    """optimizer=cem"""
+    return "optimizer=cem plans with it" if cfg.optimizer == "cem" else None
 
 
 @dataclass
@@ -71,37 +74,37 @@ class ShootingSettings(RunSettings):
     action_repeat: int = setting(ge=1)
     # dynamics
     model: str = setting(choices=MODELS)
-    num_members: int = setting(ge=1, required=False)
-    hidden_sizes: list[int] = setting(ge=1, required=False)
-    activation: str = setting(choices=ACTIVATIONS, required=False)
-    weight_decay: float | list[float] = setting(ge=0, required=False)  # one value, or one per layer
-    propagation: str = setting(choices=PROPAGATIONS, required=False)
-    sample_aleatoric: bool = setting(required=False)
-    whiten_targets: bool = setting(required=False)
+    num_members: int = setting(ge=1, required=_learns_model)
+    hidden_sizes: list[int] = setting(ge=1, required=_learns_model)
+    activation: str = setting(choices=ACTIVATIONS, required=_learns_model)
+    weight_decay: float | list[float] = setting(ge=0, required=_learns_model)  # one value, or one per layer
+    propagation: str = setting(choices=PROPAGATIONS, required=_learns_model)
+    sample_aleatoric: bool = setting(required=_learns_model)
+    whiten_targets: bool = setting(required=_learns_model)
     reward: str = setting(choices=REWARDS)
     gt_protocol: str = setting(choices=GT_PROTOCOLS, required=False)  # model=ground_truth: how imagine simulates
     num_particles: int = setting(ge=1)
-    model_lr: float = setting(gt=0, required=False)
-    model_batch_size: int = setting(ge=1, required=False)
-    model_epochs: int = setting(ge=1, required=False)
-    holdout_ratio: float = setting(ge=0, lt=1, required=False)
-    max_holdout: int = setting(ge=0, required=False)
-    holdout_from: str = setting(choices=HOLDOUT_SOURCES, required=False)
-    train_on: str = setting(choices=TRAINING_DATA, required=False)
-    early_stopping: bool = setting(required=False)
-    buffer_size: int = setting(ge=1, required=False)
+    model_lr: float = setting(gt=0, required=_learns_model)
+    model_batch_size: int = setting(ge=1, required=_learns_model)
+    model_epochs: int = setting(ge=1, required=_learns_model)
+    holdout_ratio: float = setting(ge=0, lt=1, required=_learns_model)
+    max_holdout: int = setting(ge=0, required=_learns_model)
+    holdout_from: str = setting(choices=HOLDOUT_SOURCES, required=_learns_model)
+    train_on: str = setting(choices=TRAINING_DATA, required=_learns_model)
+    early_stopping: bool = setting(required=_learns_model)
+    buffer_size: int = setting(ge=1, required=_learns_model)
     # planner
     optimizer: str = setting(choices=OPTIMIZERS)
     population: int = setting(ge=1)
-    num_elites: int = setting(ge=1)
-    cem_iterations: int = setting(ge=1)
-    cem_alpha: float = setting(ge=0, le=1)
-    cem_init_variance: float = setting(gt=0)
-    cem_min_variance: float = setting(ge=0)
+    num_elites: int = setting(ge=1, required=_plans_with_cem)
+    cem_iterations: int = setting(ge=1, required=_plans_with_cem)
+    cem_alpha: float = setting(ge=0, le=1, required=_plans_with_cem)
+    cem_init_variance: float = setting(gt=0, required=_plans_with_cem)
+    cem_min_variance: float = setting(ge=0, required=_plans_with_cem)
     horizon: int = setting(ge=1)
     autocast: bool = setting()
     # data and termination
-    init_random_steps: int = setting(ge=0, required=False)
+    init_random_steps: int = setting(ge=0, required=_learns_model)
     frames_per_batch: int = setting(ge=1)
     termination: str = setting(choices=TERMINATION_HANDLING)
     termination_penalty: float = setting(ge=0)
@@ -112,10 +115,7 @@ class ShootingSettings(RunSettings):
     def relations(self):
         yield from super().relations()
         learned, dmc = self.model != "ground_truth", self.env.startswith("dmc/")
-        if learned:
-            yield from (f"{key}: missing (model={self.model} learns a model)" for key in MODEL_KEYS
-                        if getattr(self, key) is None)
-        elif dmc or self.reward == "learned":
+        if not learned and (dmc or self.reward == "learned"):
             yield f"model=ground_truth: needs an MBBL env with its analytic reward (env={self.env}, reward={self.reward})"
         if dmc and self.reward == "analytic":
             yield f"reward=analytic: {self.env} has no analytic reward here; use reward=learned (or auto)"
@@ -150,6 +150,30 @@ def make_optimizer(cfg: ShootingSettings) -> CEMOptimizer | RandomShootingOptimi
             alpha=cfg.cem_alpha, init_variance=cfg.cem_init_variance, min_variance=cfg.cem_min_variance,
         )
     return RandomShootingOptimizer(num_candidates=cfg.population)
+
+
+# ---- the harness's view of this recipe: its names, its rows in the paper, its schedule --------------------------
+DISPLAY_NAME = {"rs": "RS", "pets_rs": "PETS-RS", "pets_cem": "PETS-CEM", "gt_rs": "GT-RS", "gt_cem": "GT-CEM"}
+PAPER_KEY = {variant: variant for variant in VARIANTS}
+GROUND_TRUTH_BUDGET = {"gt_rs": 100, "gt_cem": 50}  # one short batch: nothing learns, acting's rate is all there is
+
+
+def schedule(cfg: ShootingSettings, total_steps: int) -> Plan:
+    """The planners on the true model: batches of ``frames_per_batch`` from step 0. The others: the random phase,
+    then batches of ``frames_per_batch``, the model refitted on the stored rows after every batch (the random one
+    included); a short run gets one batch after the random phase."""
+    if cfg.algorithm in GROUND_TRUTH_BUDGET:
+        return Plan(GROUND_TRUTH_BUDGET[cfg.algorithm], run_batches(total_steps, 0, cfg.frames_per_batch),
+                    checkpoint_every=cfg.checkpoint_every)
+    random_steps, fpb, horizon = cfg.init_random_steps, cfg.frames_per_batch, env_spec(cfg.env).horizon
+    batches = run_batches(total_steps, random_steps, fpb)
+
+    def added(i, start, end):  # train_on=first_episode (POPLIN): the first episode of each batch after the random one
+        return end - start if i == 0 or cfg.train_on != "first_episode" else min(horizon, end - start)
+
+    return Plan(random_steps + fpb, batches, acting_from=random_steps, model_fit="per_minibatch_step",
+                fit_rows=stored_rows(batches, added, cfg.buffer_size, newest=cfg.holdout_from == "newest"),
+                checkpoint_every=cfg.checkpoint_every)
 
 
 def train(cfg: ShootingSettings) -> RunResults:
@@ -242,18 +266,7 @@ def first_episode(batch):
     return batch if not len(ends) else batch[..., : int(ends[0, -1]) + 1]
 
 
-def configure(cfg: DictConfig, command_line: list[str] = ()) -> ShootingSettings:
-    """The variant's config with its ``env_overrides.yaml`` entry for ``cfg.env`` merged in, except the keys
-    the command line set; validated (every key's type, range and choices, one message per bad key)."""
-    cfg = apply_env_overrides(cfg, HERE / "env_overrides.yaml", section=cfg.algorithm,
-                              explicit=command_line_keys(command_line))
-    return check_config(cfg, ShootingSettings, name=cfg.algorithm)
-
-
-@hydra.main(config_path=".", config_name="pets_cem", version_base=None)
-def main(cfg: DictConfig) -> None:
-    with exit_on_config_error():  # bad settings: one line per key, exit status 2
-        train(configure(cfg, HydraConfig.get().overrides.task))
+configure, main = recipe_main(train, ShootingSettings, __file__, config_name="pets_cem")
 
 
 if __name__ == "__main__":

@@ -23,12 +23,9 @@ and imagined rollouts with a NaN or inf, never learned from) and ``time/model_fi
 from __future__ import annotations
 
 import logging
-import time
 from dataclasses import dataclass
 
-import hydra
 import torch
-from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -36,10 +33,14 @@ from torchrl.objectives import ValueEstimators
 
 from torchrl_mbrl.collectors import ImaginedCollector, InitialStateSampler, drop_nonfinite_rollouts
 from torchrl_mbrl.finite import check_finite
-from torchrl_mbrl.modules import EnsembleWorldModel, OrnsteinUhlenbeckNoise, RunningMoments, gaussian_actor, value_network
+from torchrl_mbrl.modules import (
+    EnsembleWorldModel, OrnsteinUhlenbeckNoise, RunningMoments, gaussian_actor, value_network,
+)
 from torchrl_mbrl.modules.activations import ACTIVATIONS
 from torchrl_mbrl.objectives import MultiStepDynamicsLoss, TRPOLoss
-from torchrl_mbrl.record import METRIC_STREAMS, DynaSettings, Run, RunResults, check_config, exit_on_config_error, setting
+from torchrl_mbrl.recipe import DynaSettings, options, recipe_main, setting
+from torchrl_mbrl.recipe.footprint import Plan, run_batches
+from torchrl_mbrl.record import METRIC_STREAMS, Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, imagined_env, make_env
 from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
@@ -50,7 +51,7 @@ log = logging.getLogger(__name__)
 @dataclass
 class SLBOSettings(DynaSettings):
     """The keys of ``config.yaml``: their types, ranges and choices (the values are the YAML's); the policy's and
-    TRPO's are :class:`~torchrl_mbrl.record.DynaSettings`."""
+    TRPO's are :class:`~torchrl_mbrl.recipe.DynaSettings`."""
 
     env: str = setting(choices=ENV_NAMES)
     stage_steps: int = setting(ge=1)
@@ -93,6 +94,17 @@ class SLBOSettings(DynaSettings):
                    f"transitions of the first stage (stage_steps={self.stage_steps})")
 
 
+# ---- the harness's view of this recipe: its name, its row in the paper, its schedule ----------------------------
+DISPLAY_NAME = "SLBO"
+PAPER_KEY = "slbo"
+
+
+def schedule(cfg: SLBOSettings, total_steps: int) -> Plan:
+    """Stages of ``stage_steps`` real steps, each followed by model steps and TRPO updates (a fixed amount); a short
+    run of one stage."""
+    return Plan(cfg.stage_steps, run_batches(total_steps, 0, cfg.stage_steps), checkpoint_every=cfg.checkpoint_every)
+
+
 def train(cfg: SLBOSettings) -> RunResults:
     """One SLBO run; ``cfg`` as :func:`configure` leaves it (validated)."""
     run = Run.from_config({**cfg.to_dict(), "frames_per_batch": cfg.stage_steps}, algorithm="slbo")
@@ -124,7 +136,7 @@ def train(cfg: SLBOSettings) -> RunResults:
                            activation=cfg.policy_activation, init_log_std=cfg.init_log_std, whitener=moments).to(device)
     critic = value_network(spec.observation_dim, hidden_sizes=tuple(cfg.value_hidden_sizes), activation="tanh",
                            whitener=moments).to(device)
-    loss = TRPOLoss(actor, critic, entropy_coeff=cfg.entropy_coeff, **cfg.trpo_options())
+    loss = TRPOLoss(actor, critic, **options(cfg, TRPOLoss))
     loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
     optim_critic = torch.optim.Adam(critic.parameters(), lr=cfg.value_lr)
     noise = OrnsteinUhlenbeckNoise(spec.action_dim, theta=cfg.ou_theta, sigma=cfg.ou_sigma, seed=noise_seed).to(device)
@@ -159,21 +171,22 @@ def train(cfg: SLBOSettings) -> RunResults:
                     model_loss = trainer.fit(buffer, steps=cfg.model_steps).train_loss[-1]
                 timing["time/model_fit_s"] += fit_time.seconds
             for _ in range(cfg.trpo_updates):
-                with run.timed("policy_update"):  # the imagined batch included
-                    start = time.perf_counter()
-                    # a rollout the model made non-finite would make the value net NaN for the rest of the run
-                    batch, dropped = drop_nonfinite_rollouts(source.rollout(), phase="SLBO policy phase", model=model)
+                with run.timed("policy_update"):  # the imagined batch included, a sub-phase
+                    with run.timed("imagination") as imagination:
+                        # a rollout the model made non-finite would make the value net NaN for the rest of the run
+                        batch, dropped = drop_nonfinite_rollouts(source.rollout(), phase="SLBO policy phase",
+                                                                 model=model)
                     rejected += dropped
-                    timing["time/imagination_s"] += time.perf_counter() - start
-                    start = time.perf_counter()
-                    with torch.no_grad():
-                        loss.value_estimator(batch)  # bootstraps at the horizon (SLBO's timeouts)
-                    stats = loss.update_actor(batch)
-                    value_loss = float(fit_value(batch))
-                    # a NaN value net makes every later advantage NaN and every TRPO step rejected: stop here instead
-                    check_finite("SLBO TRPO update and value fit", advantage=batch.get("advantage"), actor=actor,
-                                 critic=critic)
-                    timing["time/policy_update_s"] += time.perf_counter() - start
+                    timing["time/imagination_s"] += imagination.seconds
+                    with run.timed("trpo_step") as step:
+                        with torch.no_grad():
+                            loss.value_estimator(batch)  # bootstraps at the horizon (SLBO's timeouts)
+                        stats = loss.update_actor(batch)
+                        value_loss = float(fit_value(batch))
+                        # a NaN value net makes every later advantage NaN and every TRPO step rejected: stop here
+                        check_finite("SLBO TRPO update and value fit", advantage=batch.get("advantage"), actor=actor,
+                                     critic=critic)
+                    timing["time/policy_update_s"] += step.seconds
                 kls.append(float(stats["kl"]))
                 returns.append(float(batch.get(("next", "reward")).sum(-2).mean()))
         metrics = {**timing, "model/final_train_loss": model_loss, "train/loss_critic": value_loss,
@@ -210,15 +223,7 @@ def train(cfg: SLBOSettings) -> RunResults:
         return run.close(collector, state)
 
 
-def configure(cfg: DictConfig, command_line: list[str] = ()) -> SLBOSettings:
-    """The composed config, validated: every key's type, range and choices (one message per bad key)."""
-    return check_config(cfg, SLBOSettings, name="slbo")
-
-
-@hydra.main(config_path=".", config_name="config", version_base=None)
-def main(cfg: DictConfig) -> None:
-    with exit_on_config_error():  # bad settings: one line per key, exit status 2
-        train(configure(cfg))
+configure, main = recipe_main(train, SLBOSettings, __file__)
 
 
 if __name__ == "__main__":

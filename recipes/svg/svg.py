@@ -14,12 +14,9 @@ checkpoints every ``checkpoint_every`` steps.
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
-import hydra
 import torch
-from omegaconf import DictConfig
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SoftUpdate
@@ -29,7 +26,9 @@ from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import EnsembleWorldModel, gaussian_actor, value_network
 from torchrl_mbrl.modules.activations import ACTIVATIONS
 from torchrl_mbrl.objectives import DynamicsLoss, SVG1Loss
-from torchrl_mbrl.record import ReplaySettings, Run, RunResults, check_config, exit_on_config_error, setting
+from torchrl_mbrl.recipe import ReplaySettings, recipe_main, setting
+from torchrl_mbrl.recipe.footprint import Plan, replay_plan
+from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, make_env
 from torchrl_mbrl.trainers import drop_nonfinite
@@ -38,7 +37,7 @@ from torchrl_mbrl.trainers import drop_nonfinite
 @dataclass
 class SVGSettings(ReplaySettings):
     """The keys of ``config.yaml``: their types and ranges (the values are the YAML's); the shared ones are
-    :class:`~torchrl_mbrl.record.ReplaySettings` (``lr`` is the policy's)."""
+    :class:`~torchrl_mbrl.recipe.ReplaySettings` (``lr`` is the policy's)."""
 
     env: str = setting(choices=ENV_NAMES)
     model_hidden_sizes: list[int] = setting(ge=1)
@@ -51,6 +50,18 @@ class SVGSettings(ReplaySettings):
     def relations(self):
         yield from super().relations()
         yield from episode_budget_problems(self.env, self.total_steps)
+
+
+# ---- the harness's view of this recipe: its name, its row in the paper, its schedule ----------------------------
+DISPLAY_NAME = "SVG"
+PAPER_KEY = "svg"
+
+
+def schedule(cfg: SVGSettings, total_steps: int) -> Plan:
+    """Batches of ``frames_per_batch`` from step 0; updates (a model fit, a fixed amount, among them) start with
+    the first batch that ends after ``warmup_steps``."""
+    return replay_plan(total_steps, cfg.frames_per_batch, warmup_steps=cfg.warmup_steps,
+                       checkpoint_every=cfg.checkpoint_every)
 
 
 def train(cfg: SVGSettings) -> RunResults:
@@ -112,10 +123,11 @@ def train(cfg: SVGSettings) -> RunResults:
                 with run.timed("model_fit"):  # re-whiten the model's inputs and targets on the whole buffer, once per batch
                     stored = buffer[:]
                     model.fit_normalizers(stored["observation"], stored["action"], stored["next", "observation"])
-                start, n_updates = time.perf_counter(), max(1, int(cfg.utd_ratio * batch.numel()))
-                for _ in range(n_updates):
-                    metrics.update(update())
-                metrics["time/updates_per_s"] = n_updates / (time.perf_counter() - start)
+                n_updates = max(1, int(cfg.utd_ratio * batch.numel()))
+                with run.timed("policy_update") as update_time:  # each update's model step is model_fit time
+                    for _ in range(n_updates):
+                        metrics.update(update())
+                metrics["time/updates_per_s"] = n_updates / update_time.seconds
                 check_finite("SVG updates", actor=actor, value=value, model=model)  # fail here, not at a later action
             run.log(metrics)
             if cfg.eval_every and run.env_steps % cfg.eval_every == 0:  # the mean action
@@ -124,15 +136,7 @@ def train(cfg: SVGSettings) -> RunResults:
         return run.close(collector, state)
 
 
-def configure(cfg: DictConfig, command_line: list[str] = ()) -> SVGSettings:
-    """The composed config, validated: every key's type, range and choices (one message per bad key)."""
-    return check_config(cfg, SVGSettings, name="svg")
-
-
-@hydra.main(config_path=".", config_name="config", version_base=None)
-def main(cfg: DictConfig) -> None:
-    with exit_on_config_error():  # bad settings: one line per key, exit status 2
-        train(configure(cfg))
+configure, main = recipe_main(train, SVGSettings, __file__)
 
 
 if __name__ == "__main__":

@@ -10,12 +10,9 @@ transitions with a NaN or inf kept out of the buffer) against env steps; writes 
 from __future__ import annotations
 
 import logging
-import time
 from dataclasses import dataclass
 
-import hydra
 import torch
-from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -24,7 +21,9 @@ from torchrl.objectives import SoftUpdate, TD3Loss
 
 from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import deterministic_actor, q_network
-from torchrl_mbrl.record import OffPolicySettings, Run, RunResults, check_config, exit_on_config_error, setting
+from torchrl_mbrl.recipe import OffPolicySettings, recipe_main, setting
+from torchrl_mbrl.recipe.footprint import Plan, replay_plan
+from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, make_env
 from torchrl_mbrl.trainers import drop_nonfinite
@@ -35,7 +34,7 @@ log = logging.getLogger(__name__)
 @dataclass
 class TD3Settings(OffPolicySettings):
     """The keys of ``config.yaml``: their types and ranges (the values are the YAML's); the shared ones are
-    :class:`~torchrl_mbrl.record.OffPolicySettings`."""
+    :class:`~torchrl_mbrl.recipe.OffPolicySettings`."""
 
     env: str = setting(choices=ENV_NAMES)
     exploration_noise: float = setting(ge=0)
@@ -46,6 +45,17 @@ class TD3Settings(OffPolicySettings):
     def relations(self):
         yield from super().relations()
         yield from episode_budget_problems(self.env, self.total_steps)
+
+
+# ---- the harness's view of this recipe: its name, its row in the paper, its schedule ----------------------------
+DISPLAY_NAME = "TD3"
+PAPER_KEY = "td3"
+
+
+def schedule(cfg: TD3Settings, total_steps: int) -> Plan:
+    """The random phase, then batches of ``frames_per_batch``; updates from the first batch after ``warmup_steps``."""
+    return replay_plan(total_steps, cfg.frames_per_batch, warmup_steps=cfg.warmup_steps,
+                       random_steps=cfg.init_random_steps, checkpoint_every=cfg.checkpoint_every)
 
 
 def train(cfg: TD3Settings) -> RunResults:
@@ -111,11 +121,11 @@ def train(cfg: TD3Settings) -> RunResults:
             buffer.extend(transitions)
             metrics = {"data/rejected_transitions": rejected}
             if run.env_steps > max(cfg.init_random_steps, cfg.warmup_steps):  # update, utd_ratio steps per env step
-                start, n_updates = time.perf_counter(), max(1, int(cfg.utd_ratio * batch.numel()))
-                with run.timed("policy_update"):
+                n_updates = max(1, int(cfg.utd_ratio * batch.numel()))
+                with run.timed("policy_update") as update_time:
                     for _ in range(n_updates):
                         metrics.update(update())
-                metrics["time/updates_per_s"] = n_updates / (time.perf_counter() - start)
+                metrics["time/updates_per_s"] = n_updates / update_time.seconds
                 check_finite("TD3 updates", networks=loss)  # fail here, not at a later action
             run.log(metrics)
             if cfg.eval_every and run.env_steps % cfg.eval_every == 0:  # the deterministic policy, rlkit's eval
@@ -124,15 +134,7 @@ def train(cfg: TD3Settings) -> RunResults:
         return run.close(collector, state)
 
 
-def configure(cfg: DictConfig, command_line: list[str] = ()) -> TD3Settings:
-    """The composed config, validated: every key's type, range and choices (one message per bad key)."""
-    return check_config(cfg, TD3Settings, name="td3")
-
-
-@hydra.main(config_path=".", config_name="config", version_base=None)
-def main(cfg: DictConfig) -> None:
-    with exit_on_config_error():  # bad settings: one line per key, exit status 2
-        train(configure(cfg))
+configure, main = recipe_main(train, TD3Settings, __file__)
 
 
 if __name__ == "__main__":

@@ -15,12 +15,9 @@ on a NaN) against env steps; writes ``run_dir/results.json``; checkpoints every
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
-import hydra
 import torch
-from omegaconf import DictConfig
 from torchrl.collectors import Collector
 from torchrl.envs import ClipTransform, TransformedEnv
 from torchrl.objectives import ValueEstimators
@@ -28,7 +25,9 @@ from torchrl.objectives import ValueEstimators
 from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import RunningMoments, gaussian_actor, value_network
 from torchrl_mbrl.objectives import TRPOLoss
-from torchrl_mbrl.record import OnPolicySettings, Run, RunResults, check_config, exit_on_config_error, setting
+from torchrl_mbrl.recipe import OnPolicySettings, options, recipe_main, setting
+from torchrl_mbrl.recipe.footprint import Plan, run_batches
+from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, make_env
 from torchrl_mbrl.trainers import drop_nonfinite, estimate_advantages
 
@@ -36,7 +35,7 @@ from torchrl_mbrl.trainers import drop_nonfinite, estimate_advantages
 @dataclass
 class TRPOSettings(OnPolicySettings):
     """The keys of ``config.yaml``: their types and ranges (the values are the YAML's); the shared ones are
-    :class:`~torchrl_mbrl.record.OnPolicySettings`."""
+    :class:`~torchrl_mbrl.recipe.OnPolicySettings`."""
 
     env: str = setting(choices=ENV_NAMES)
     max_kl: float = setting(gt=0)
@@ -48,6 +47,17 @@ class TRPOSettings(OnPolicySettings):
     def relations(self):
         yield from super().relations()
         yield from episode_budget_problems(self.env, self.total_steps)
+
+
+# ---- the harness's view of this recipe: its name, its row in the paper, its schedule ----------------------------
+DISPLAY_NAME = "TRPO"
+PAPER_KEY = "trpo"
+
+
+def schedule(cfg: TRPOSettings, total_steps: int) -> Plan:
+    """Batches of ``frames_per_batch`` on-policy steps, the updates after each; a short run of two batches."""
+    return Plan(2 * cfg.frames_per_batch, run_batches(total_steps, 0, cfg.frames_per_batch),
+                checkpoint_every=cfg.checkpoint_every)
 
 
 def train(cfg: TRPOSettings) -> RunResults:
@@ -66,10 +76,7 @@ def train(cfg: TRPOSettings) -> RunResults:
     actor = gaussian_actor(spec.observation_dim, spec.action_dim, init_log_std=cfg.init_log_std, **sizes).to(device)
     critic = value_network(spec.observation_dim, **sizes).to(device)
 
-    loss = TRPOLoss(
-        actor, critic, max_kl=cfg.max_kl, damping=cfg.damping, cg_iters=cfg.cg_iters,
-        max_backtracks=cfg.max_backtracks, entropy_coeff=cfg.entropy_coeff,
-    )
+    loss = TRPOLoss(actor, critic, **options(cfg, TRPOLoss))
     loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
     optim_critic = torch.optim.Adam(critic.parameters(), lr=cfg.value_lr, betas=(0.5, 0.99), eps=1e-4)  # MBBL's
 
@@ -98,26 +105,17 @@ def train(cfg: TRPOSettings) -> RunResults:
     with run:
         for batch in run.collect(collector):  # collect one on-policy batch
             run.record(batch)
-            start = time.perf_counter()
-            with run.timed("policy_update"):
+            with run.timed("policy_update") as update_time:
                 metrics = update(batch)  # GAE, one natural-gradient step, value epochs
                 # the next batch is whitened with every (finite) observation so far
                 moments.update_from(drop_nonfinite(batch, ["observation", ("next", "observation")])[0])
                 collector.update_policy_weights_()
-            run.log({**metrics, "time/updates_per_s": 1.0 / (time.perf_counter() - start)})
+            run.log({**metrics, "time/updates_per_s": 1.0 / update_time.seconds})
             run.end_of_batch(state)  # checkpoint when due
         return run.close(collector, state)
 
 
-def configure(cfg: DictConfig, command_line: list[str] = ()) -> TRPOSettings:
-    """The composed config, validated: every key's type, range and choices (one message per bad key)."""
-    return check_config(cfg, TRPOSettings, name="trpo")
-
-
-@hydra.main(config_path=".", config_name="config", version_base=None)
-def main(cfg: DictConfig) -> None:
-    with exit_on_config_error():  # bad settings: one line per key, exit status 2
-        train(configure(cfg))
+configure, main = recipe_main(train, TRPOSettings, __file__)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ def wallclock():
 @pytest.mark.parametrize("env", ["Pendulum", "HalfCheetah"])
 def test_every_recipe_has_a_schedule_its_budget_gets_through(wallclock, env):
     for algo, recipe in RECIPES.items():
-        plan = wallclock.plan_for(algo, recipe.settings([f"env={env}", "total_steps=200000"]), recipe, 200_000)
+        plan = recipe.plan(recipe.settings([f"env={env}", "total_steps=200000"]), 200_000)
         starts, ends = zip(*plan.batches)
         assert starts[0] == 0 and ends[-1] == 200_000 and starts[1:] == ends[:-1], algo
         assert plan.budget > max(plan.fixed_until, plan.acting_from, plan.rounds_from), f"{algo}: all warm-up"
@@ -41,7 +41,7 @@ def test_every_recipe_has_a_schedule_its_budget_gets_through(wallclock, env):
 
 def test_the_full_runs_fits_follow_the_recipes_storage(wallclock):
     def plan(algo, env):
-        return wallclock.plan_for(algo, RECIPES[algo].settings([f"env={env}", "total_steps=200000"]), RECIPES[algo], 200_000)
+        return RECIPES[algo].plan(RECIPES[algo].settings([f"env={env}", "total_steps=200000"]), 200_000)
 
     pets = plan("pets_cem", "Pendulum")  # 1000 random steps, then the first episode (200) of each 1000-step batch
     assert len(pets.fit_rows) == 200 and pets.fit_rows[:2] == [(1000, None), (1200, None)] and pets.fit_rows[-1] == (40_800, None)
@@ -77,7 +77,7 @@ def test_a_short_run_projected_onto_itself_gives_back_its_seconds(wallclock, tmp
     m = wallclock.measure(RECIPES[algo], algo, "Pendulum", total, tmp_path / "run", extra=tuple(settings))
     assert m.error is None and m.results.env_steps == total
     cfg = RECIPES[algo].settings(["env=Pendulum", f"total_steps={total}", *settings])
-    plan = wallclock.plan_for(algo, cfg, RECIPES[algo], total)
+    plan = RECIPES[algo].plan(cfg, total)
     projected = wallclock.project(plan, m, total).seconds
     measured = dict.fromkeys(wallclock.COLUMNS, 0.0)
     for phase, seconds in m.results.phase_seconds.items():

@@ -3,12 +3,15 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 
 import numpy as np
 import pytest
 
 from torchrl_mbrl.bench import expand_grid, load_sweep_config, paper_results, write_report
 from torchrl_mbrl.bench.__main__ import main
+from torchrl_mbrl.bench.config import RECIPES_DIR_VARIABLE, parse_overrides
+from torchrl_mbrl.bench.report import collect_runs, write_curves
 from torchrl_mbrl.record import RunResults
 
 
@@ -80,7 +83,7 @@ def test_table1_has_ours_and_the_papers(sweep_dir):
     ours = [last_window_mean(150.0), last_window_mean(160.0)]
     row = rows[("pets_cem", "Pendulum")]
     assert float(row["mean"]) == pytest.approx(np.mean(ours)) and float(row["std"]) == pytest.approx(np.std(ours))
-    assert (row["seeds"], row["total_steps"], row["paper_mean"], row["paper_std"]) == ("2", "4,000", "167.4", "53.0")
+    assert (row["seeds"], row["total_steps"], row["paper_mean"], row["paper_std"]) == ("2", "4000", "167.4", "53.0")
     text = (out / "table1.md").read_text()
     assert "| PETS-CEM (4,000 steps) |" in text and f"{np.mean(ours):.1f} ± {np.std(ours):.1f} (167.4 ± 53.0)" in text
     # the paper's layout: the block of the six small envs, the paper's value alone where we have no run
@@ -251,3 +254,151 @@ def test_what_the_results_file_flagged_non_finite_is_named_too(tmp_path, monkeyp
     report = (write_report(tmp_path / "f", curves=False) / "report.md").read_text()
     assert ("- `sac/Pendulum/base/seed0` (SAC Pendulum base, seed 0, finished): non-finite when saved: "
             f"metrics.action_selection_s; metric {last_window_mean(100.0):.1f}") in report
+
+
+def test_csv_numbers_are_plain_numbers(sweep_dir):
+    out = write_report(sweep_dir)
+    tables = sorted(out.glob("*.csv"))
+    assert {p.stem for p in tables} >= {"overview", "table1", "noise", "hyperparameters", "termination", "wall_clock"}
+    for path in tables:
+        with open(path) as f:
+            for row in csv.reader(f):
+                formatted = [cell for cell in row if re.fullmatch(r"-?\d{1,3}(,\d{3})+(\.\d+)?", cell)]
+                assert not formatted, f"{path.name}: {formatted} formatted as text"
+    assert {r["total_steps"] for r in read_csv(out / "table1.csv")} == {"4000"}
+    assert {r["total_steps"] for r in read_csv(out / "wall_clock.csv")} == {"4000"}
+    assert "| PETS-CEM (4,000 steps) |" in (out / "table1.md").read_text()  # formatted in Markdown only
+
+
+def figures_of(records, out):
+    """write_curves's figures, by file name: what each axes draws (read before the figure is closed)."""
+    seen = {}
+
+    def keep(path, fig):
+        ax = fig.axes[0]
+        seen[path.name] = {
+            "lines": {line.get_label(): line for line in ax.get_lines()},
+            "paper": {line.get_gid(): line for line in ax.get_lines() if line.get_gid()},
+            "legend": [t.get_text() for t in ax.get_legend().get_texts()],
+            "xscale": ax.get_xscale(),
+            "bands": [c for c in ax.collections],
+        }
+
+    written = write_curves(records, out, on_figure=keep)
+    return seen, written
+
+
+def test_curves_mark_single_points_label_the_band_draw_the_paper_and_go_log_for_far_budgets(tmp_path):
+    short = load_sweep_config([f"out={tmp_path}", "name=c", "algos=[gt_rs]", "envs=[Pendulum]", "seeds=2",
+                               "total_steps=400"])
+    for job in expand_grid(short):  # 400 steps in iterations of 1000: a curve of one point
+        fake_run(job, 150.0 + 20 * job.seed)
+    long = load_sweep_config([f"out={tmp_path}", "name=c", "algos=[sac]", "envs=[Pendulum]", "seeds=2",
+                              "total_steps=10000"])
+    for job in expand_grid(long):
+        fake_run(job, 100.0 + 10 * job.seed)
+    seen, written = figures_of(collect_runs(tmp_path / "c"), tmp_path / "report")
+    figure = seen["Pendulum.png"]
+    gt_rs, sac = figure["lines"]["GT-RS (2 seeds)"], figure["lines"]["SAC (2 seeds)"]
+    assert len(gt_rs.get_xdata()) == 1 and gt_rs.get_marker() == "o", "a one-point curve draws nothing"
+    assert len(sac.get_xdata()) == 10 and sac.get_marker() in (None, "None", "")
+    # the seeds' range: a band for SAC, a vertical bar at GT-RS's one point, from the per-seed curve CSV
+    rows = read_csv(tmp_path / "report" / "curves" / "gt_rs" / "Pendulum" / "base.csv")
+    finals = sorted(float(r["return"]) for r in rows)
+    bar = next(c for c in figure["bands"] if len(c.get_segments()) == 1 and len(c.get_segments()[0]) == 2)
+    assert sorted(bar.get_segments()[0][:, 1].tolist()) == pytest.approx(finals)
+    assert "shaded: min–max over the seeds" in figure["legend"]
+    # the paper's Table 1 value, dashed, in the curve's colour; the legend says what the dashed lines are
+    paper = paper_results()["table1"]
+    for name, algo, line in (("GT-RS", "gt_rs", gt_rs), ("SAC", "sac", sac)):
+        reference = figure["paper"][f"paper: {name}"]
+        assert reference.get_linestyle() == "--" and reference.get_color() == line.get_color()
+        assert set(reference.get_ydata()) == {paper[algo]["Pendulum"][0]}
+    assert "dashed: the paper, 200k steps (the curve's colour)" in figure["legend"]
+    assert figure["xscale"] == "log", "400 and 10,000 steps on one linear axis"
+    png = plt_imread(tmp_path / "report" / "curves" / "Pendulum.png")
+    assert png.shape[0] > 100 and png.shape[1] > 100 and png[..., :3].std() > 0  # a drawn image, not a blank one
+
+
+def plt_imread(path):
+    import matplotlib.pyplot as plt
+
+    return plt.imread(path)
+
+
+def test_curves_of_close_budgets_keep_a_linear_axis(sweep_dir, tmp_path):
+    seen, _ = figures_of(collect_runs(sweep_dir), tmp_path / "report")
+    assert seen["Pendulum.png"]["xscale"] == "linear"
+    noisy = seen["sac_Pendulum_variants.png"]
+    # a variant's paper value comes from its own table (the noise table for obs_noise=0.1)
+    reference = noisy["paper"]["paper: obs_noise=0.1"]
+    assert set(reference.get_ydata()) == {paper_results()["noise"]["sac"]["Pendulum"]["obs_noise=0.1"][0]}
+
+
+def test_overview_merges_sweeps_ours_beside_the_paper(tmp_path):
+    small = load_sweep_config([f"out={tmp_path}", "name=small", "algos=[sac,pets_cem]", "envs=[Pendulum,HalfCheetah]",
+                               "seeds=2", "total_steps=4000"])
+    for job in expand_grid(small):
+        fake_run(job, 100.0 + 10 * job.seed)
+    full = load_sweep_config([f"out={tmp_path}", "name=full", "algos=[sac]", "envs=[Pendulum]", "seeds=1",
+                              "total_steps=10000"])
+    for job in expand_grid(full):
+        fake_run(job, 300.0)
+    dirs = [tmp_path / "small", tmp_path / "full"]
+    out = write_report(dirs, tmp_path / "merged", tables=["overview"])
+    assert sorted(p.name for p in out.iterdir()) == ["overview.csv", "overview.md"]  # only the table asked for
+    rows = read_csv(out / "overview.csv")
+    assert len(rows) == 5  # sac Pendulum twice (two sweeps, two budgets)
+    sac = {(r["sweep"], r["total_steps"]): r for r in rows if (r["algorithm"], r["env"]) == ("sac", "Pendulum")}
+    assert set(sac) == {(str(dirs[0]), "4000"), (str(dirs[1]), "10000")}
+    assert sac[(str(dirs[1]), "10000")]["shown"] == "True" and sac[(str(dirs[0]), "4000")]["shown"] == "False"
+    paper = paper_results()["table1"]
+    assert sac[(str(dirs[1]), "10000")]["paper_mean"] == str(paper["sac"]["Pendulum"][0])
+    text = (out / "overview.md").read_text()
+    ours = last_window_mean(300.0, 10000)
+    sac_pendulum = (f"{ours:.1f} ± 0.0 (1 seed, 10k) vs paper {paper['sac']['Pendulum'][0]:.1f} ± "
+                    f"{paper['sac']['Pendulum'][1]:.1f}")
+    cheetah = [last_window_mean(100.0), last_window_mean(110.0)]
+    pets_cheetah = (f"{np.mean(cheetah):.1f} ± {np.std(cheetah):.1f} (2 seeds, 4k) vs paper "
+                    f"{paper['pets_cem']['HalfCheetah'][0]:.1f} ± {paper['pets_cem']['HalfCheetah'][1]:.1f}")
+    assert "| algorithm | Pendulum |" in text and "| algorithm | HalfCheetah |" in text  # the paper's env blocks
+    assert f"| SAC | {sac_pendulum} |" in text and f"| PETS-CEM | {pets_cheetah} |" in text
+    # the first lines say how to make it again: that command writes the same file
+    command = next(line.strip() for line in text.splitlines()[:6] if line.strip().startswith("python -m"))
+    assert command.startswith("python -m torchrl_mbrl.bench report dir=[")
+    values = parse_overrides(command.split()[4:])
+    again = write_report(values["dir"], tmp_path / "again", tables=values["tables"])
+    assert (again / "overview.md").read_text().replace("again", "merged") == text
+    # the full report has it too, beside report.md
+    full_out = write_report(tmp_path / "small", curves=False)
+    assert "## Overview: ours beside the paper" in (full_out / "report.md").read_text()
+    assert (full_out / "overview.md").exists()
+
+
+def test_report_refuses_unknown_tables_and_several_folders_without_a_destination(tmp_path, sweep_dir):
+    with pytest.raises(ValueError, match="unknown table.s. tabel1; valid: overview, table1"):
+        write_report(sweep_dir, tables=["tabel1"])
+    with pytest.raises(ValueError, match="2 sweep folders: name the report folder"):
+        write_report([sweep_dir, sweep_dir])
+
+
+@pytest.fixture
+def own_recipes(tmp_path, monkeypatch):
+    """A recipes folder of one recipe, ``myalgo``, declaring its display name and its row in the paper (SAC's)."""
+    folder = tmp_path / "recipes" / "myalgo"
+    folder.mkdir(parents=True)
+    (folder / "myalgo.py").write_text('DISPLAY_NAME = "My Algo"\nPAPER_KEY = "sac"\n\n\ndef train(cfg):\n    pass\n')
+    (folder / "config.yaml").write_text("seed: 0\n")
+    monkeypatch.setenv(RECIPES_DIR_VARIABLE, str(tmp_path / "recipes"))
+
+
+def test_names_and_paper_rows_come_from_the_recipes(tmp_path, own_recipes):
+    for algo in ("myalgo", "pets_cem"):  # pets_cem: no recipe in that folder, its names fall back
+        result = RunResults(algo, "Pendulum", 0, config={"frames_per_batch": 1000}, total_steps=1000, env_steps=1000,
+                            episode_steps=[1000], episode_returns=[100.0], episode_lengths=[1000], status="finished")
+        result.save(tmp_path / "o" / algo / "results.json")
+    text = (write_report(tmp_path / "o", curves=False) / "table1.md").read_text()
+    rows = [line for line in text.splitlines() if line.startswith(("| PETS-CEM", "| My Algo"))]
+    assert [row.split(" (")[0] for row in rows] == ["| PETS-CEM", "| My Algo"]  # the paper's row order: SAC's last
+    sac = paper_results()["table1"]["sac"]["Pendulum"]
+    assert f"100.0 ± 0.0 ({sac[0]:.1f} ± {sac[1]:.1f})" in rows[1]

@@ -106,6 +106,23 @@ def test_the_member_recorded_is_the_member_that_predicted():
     assert model.propagation == "random_model"  # restored after the rollout
 
 
+
+def test_a_member_model_with_a_plain_propagation_attribute_predicts_with_the_drawn_members(monkeypatch):
+    """A user's member model may have a ``propagation`` attribute and no ``propagating`` context: the collector
+    sets the attribute for the batch and puts it back."""
+    model = _ensemble()
+    monkeypatch.delattr(EnsembleWorldModel, "propagating")
+    seen = []
+    predict = model.predict
+
+    def spy(*args, **kwargs):
+        seen.append(model.propagation)
+        return predict(*args, **kwargs)
+
+    monkeypatch.setattr(model, "predict", spy)
+    _source(model, n=4, horizon=2, member_mode="per_rollout").rollout()
+    assert seen and set(seen) == {"fixed_model"} and model.propagation == "random_model"
+
 def test_the_model_and_reward_see_clipped_actions_and_predictions_can_be_clipped():
     model = ground_truth_dynamics("Pendulum")
     env = imagined_env(model, "Pendulum")

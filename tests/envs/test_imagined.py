@@ -317,3 +317,82 @@ def test_bfloat16_autocast_warns_where_the_hardware_emulates_it(monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         imagined_env(model, "Pendulum", autocast=True)
+
+
+class _Recorder(torch.nn.Module):
+    """A model that records the keywords its predict receives."""
+
+    def __init__(self):
+        super().__init__()
+        self.seen = []
+
+    def predict(self, observation, action, **keywords):
+        self.seen.append(sorted(keywords))
+        return observation
+
+
+@pytest.mark.parametrize("declared, received", [(None, ["generator"]), (frozenset(), []), (frozenset({"generator"}), ["generator"])])
+def test_a_model_gets_the_predict_keywords_it_declares(declared, received):
+    """Declared keywords are passed; a model without the declaration gets what its signature names (all of them
+    for ``**keywords``; ``members`` only goes to a model with members)."""
+    model = _Recorder()
+    if declared is not None:
+        model.predict_keywords = declared
+    env = imagined_env(model, "Pendulum")
+    env.imagine(torch.zeros(2, 3), torch.zeros(2, 4, 1), generator=torch.Generator().manual_seed(0))
+    assert model.seen == [received] * 4
+
+
+def test_a_model_with_only_predict_is_a_dynamics_model_and_a_model_without_is_refused():
+    from torchrl_mbrl.envs.imagined import DynamicsModel, ImaginedEnv
+
+    class Still(torch.nn.Module):
+        def predict(self, observation, action):
+            return observation
+
+    assert isinstance(Still(), DynamicsModel)
+    returns = imagined_env(Still(), "Pendulum").imagine(torch.zeros(2, 3), torch.zeros(2, 4, 1))
+    assert returns.shape == (2,) and bool(torch.isfinite(returns).all())
+    with pytest.raises(TypeError, match=r"the model must have predict\(observation, action\) \(a DynamicsModel\), got Linear"):
+        ImaginedEnv(torch.nn.Linear(3, 3), reward=lambda o, a, n: o[..., :1], **_pendulum_specs())
+    model = _Recorder()
+    model.predict_keywords = frozenset({"members", "seed"})
+    with pytest.raises(ValueError, match=r"_Recorder.predict_keywords names \['seed'\]; valid: generator, members, return_reward"):
+        imagined_env(model, "Pendulum")
+
+
+def test_the_public_hooks_are_the_envs_own_stream_precision_and_particles(monkeypatch):
+    import torchrl_mbrl.envs.imagined as imagined
+
+    ensemble = imagined_env(_model("Pendulum", propagation="fixed_model"), "Pendulum", seed=3)
+    assert ensemble.generator is ensemble._generator
+    assert torch.equal(ensemble.state_dict()["_extra_state"]["generator"], ensemble.generator.get_state())
+    with ensemble.autocast_context():
+        assert not torch.is_autocast_enabled("cpu")
+    monkeypatch.setattr(imagined, "native_bfloat16", lambda device: True)  # no warning on this host
+    with imagined_env(_Recorder(), "Pendulum", autocast=True).autocast_context("cpu"):
+        assert torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
+    torch.testing.assert_close(ensemble.distinct_particles(8), torch.full((4,), 0.25))  # the model's answer
+    assert imagined_env(_Recorder(), "Pendulum").distinct_particles(8) is None  # a model without the capability
+
+
+def test_tensor_callable_unwraps_only_plain_modules():
+    from torchrl_mbrl.envs.imagined import tensor_callable
+
+    net = torch.nn.Linear(3, 1)
+    assert tensor_callable(TensorDictModule(net, in_keys=["observation"], out_keys=["action"])) is net
+    assert tensor_callable(TensorDictModule(net, in_keys={"input": "observation"}, out_keys=["action"])) is None
+    hooked = TensorDictModule(net, in_keys=["observation"], out_keys=["action"])
+    hooked.register_forward_hook(lambda *args: None)
+    assert tensor_callable(hooked) is None
+
+
+def test_the_world_model_requires_only_observation_and_action():
+    model = _model("Pendulum", propagation="fixed_model")
+    assert model.in_keys == ["observation", "action"] and model.optional_in_keys == ["member_index"]
+    obs, act = torch.randn(8, 3), torch.rand(8, 1)
+    assigned = model(TensorDict(observation=obs, action=act, batch_size=[8]))["next", "observation"]
+    torch.testing.assert_close(assigned, model.predict(obs, act))  # without members: assign_members's
+    members = torch.full((8,), 2)
+    given = model(TensorDict(observation=obs, action=act, member_index=members, batch_size=[8]))["next", "observation"]
+    torch.testing.assert_close(given, model.predict(obs, act, members=members))

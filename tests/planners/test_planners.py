@@ -124,7 +124,7 @@ def test_is_init_resets_only_its_own_row():
     init = inits[1]
     assert (init[1] == 0).all()  # the row that starts an episode
     torch.testing.assert_close(init[[0, 2], :-1], previous[[0, 2], 1:])  # the others keep their warm start
-    assert "is_init" in planner.in_keys
+    assert planner.in_keys == ["observation"] and planner.optional_in_keys == ["is_init"]
 
 
 @pytest.mark.parametrize("propagation", ["fixed_model", "expectation"])

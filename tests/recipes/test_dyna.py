@@ -90,7 +90,8 @@ def test_resume_continues_exactly(run_recipe, tmp_path, monkeypatch, die_after, 
 
 
 def _scalars(run_dir, name: str) -> list[tuple[int, float]]:
-    lines = (run_dir / "logs" / "scalars" / f"{name}.csv").read_text().splitlines()
+    header, *lines = (run_dir / "logs" / "scalars" / f"{name}.csv").read_text().splitlines()
+    assert header == "step,value"
     return [(int(float(step)), float(value)) for step, value in (line.split(",") for line in lines)]
 
 

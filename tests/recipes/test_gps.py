@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from torchrl_mbrl.bench.config import find_recipes
-from torchrl_mbrl.record import ConfigError, RunResults
+from torchrl_mbrl.recipe import ConfigError
+from torchrl_mbrl.record import RunResults
 
 RECIPES = find_recipes(Path(__file__).resolve().parents[2] / "recipes")
 

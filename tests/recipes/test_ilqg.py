@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchrl_mbrl.record import ConfigError, Run, RunResults
+from torchrl_mbrl.recipe import ConfigError
+from torchrl_mbrl.record import Run, RunResults
 
 # a cut-down planner for plumbing tests
 TINY = ["horizon=5", "iterations=2", "num_trajectories=3", "frames_per_batch=50", "checkpoint_every=50"]
@@ -88,7 +89,7 @@ def test_the_true_model_checkpoints_and_logs_at_its_cadence_from_the_start(run_r
     assert result.status == "finished" and result.env_steps == 200
     assert saved_at == [50, 100, 150, 200]
     rows = (tmp_path / "run" / "logs" / "scalars" / "time" / "planning_s.csv").read_text().split()
-    assert [row.split(",")[0] for row in rows] == ["50", "100", "150", "200"]
+    assert [row.split(",")[0] for row in rows] == ["step", "50", "100", "150", "200"]
 
 
 def test_the_accepted_share_after_a_resume_is_the_batchs_own(run_recipe, tmp_path, monkeypatch, die_after, one_thread):
@@ -101,7 +102,7 @@ def test_the_accepted_share_after_a_resume_is_the_batchs_own(run_recipe, tmp_pat
             run_recipe("ilqg", *common, run_dir=tmp_path / "killed")
     run_recipe("ilqg", *common, "resume=true", run_dir=tmp_path / "killed")
     share = lambda run: (tmp_path / run / "logs" / "scalars" / "plan" / "accepted_steps.csv").read_text().split()  # noqa: E731
-    assert len(share("straight")) == 8 and share("killed") == share("straight")
+    assert len(share("straight")) == 9 and share("killed") == share("straight")  # the header and 8 batches
 
 
 def test_an_impossible_linearization_exits_2_with_one_line(tmp_path):

@@ -10,7 +10,8 @@ import torch
 
 from torchrl_mbrl.bench.config import find_recipes
 from torchrl_mbrl.finite import nonfinite_tensors
-from torchrl_mbrl.record import ConfigError, RunResults
+from torchrl_mbrl.recipe import ConfigError
+from torchrl_mbrl.record import RunResults
 
 RECIPES = find_recipes(Path(__file__).resolve().parents[2] / "recipes")
 
@@ -140,8 +141,8 @@ def test_a_nan_reward_in_the_ppo_phase_never_reaches_an_update(run_recipe, tmp_p
                         "logger=csv")
     assert result.status == "finished" and result.env_steps == 1200
     log = (tmp_path / "mb_mf" / "logs" / "scalars" / "data" / "rejected_transitions.csv").read_text().splitlines()
-    assert [line.split(",") for line in log] == [[str(step), "50.0" if step == 1000 else "0.0"]
-                                                  for step in range(200, 1201, 200)]
+    assert [line.split(",") for line in log] == [["step", "value"]] + [[str(step), "50.0" if step == 1000 else "0.0"]
+                                                                        for step in range(200, 1201, 200)]
     objects = torch.load(tmp_path / "mb_mf" / "checkpoint.pt", weights_only=False)["objects"]
     for name in ("policy", "critic", "ppo", "model", "model_trainer", "cloning"):
         assert nonfinite_tensors(objects[name]) == [], name  # the policy, its whitener, the value net, Adam's moments

@@ -26,7 +26,7 @@ def test_smoke(run_recipe, tmp_path, algo):
     assert result.episode_steps == [200, 400] and len(result.episode_returns) == 2
     saved = RunResults.load(tmp_path / algo / "results.json")
     assert saved.algorithm == algo and saved.config["env"] == "Pendulum" and "torch" in saved.versions
-    assert (tmp_path / algo / "logs" / "scalars" / "train" / "episode_return.csv").read_text().startswith("200,")
+    assert (tmp_path / algo / "logs" / "scalars" / "train" / "episode_return.csv").read_text().startswith("step,value\n200,")
     assert (tmp_path / algo / "checkpoint.pt").exists()
     # the policy's calls after the random-action phase are timed (the real-time test of the harness), one per
     # step: the collector's probe call on creation is not an action
@@ -83,7 +83,7 @@ def test_a_nan_reward_never_reaches_an_update_and_the_weights_stay_finite(run_re
     result = run_recipe(algo, "env=Pendulum", "logger=csv", *TINY[algo], "total_steps=600", "checkpoint_every=200")
     assert result.status == "finished" and result.env_steps == 600
     log = (tmp_path / algo / "logs" / "scalars" / "data" / "rejected_transitions.csv").read_text().splitlines()
-    assert [line.split(",") for line in log] == [["200", "0.0"], ["400", f"{rejected}.0"], ["600", "0.0"]]
+    assert [line.split(",") for line in log] == [["step", "value"], ["200", "0.0"], ["400", f"{rejected}.0"], ["600", "0.0"]]
     objects = torch.load(tmp_path / algo / "checkpoint.pt", weights_only=False)["objects"]
     learned = [name for name in objects if name not in ("env", "eval_env", "buffer", "updates")]
     assert {"actor"} <= set(learned) and all(nonfinite_tensors(objects[name]) == [] for name in learned), learned

@@ -19,7 +19,7 @@ def test_smoke(run_recipe, tmp_path):
     scalars = tmp_path / "pilco" / "logs" / "scalars"
     for name in ("pilco/expected_return", "pilco/noise", "pilco/policy_evaluations", "time/model_fit_s", "time/policy_search_s"):
         rows = (scalars / f"{name}.csv").read_text().splitlines()
-        assert [row.split(",")[0] for row in rows] == ["200", "400"], name  # one model fit and search per episode
+        assert [row.split(",")[0] for row in rows] == ["step", "200", "400"], name  # one model fit and search per episode
 
 
 def test_a_terminating_env_runs(run_recipe):
@@ -57,7 +57,7 @@ def test_a_non_finite_transition_is_left_out_of_the_model_and_counted(run_recipe
     result = run_recipe("pilco", "env=MountainCar", "logger=csv", "total_steps=400", *TINY)
     assert result.status == "finished"
     rows = (tmp_path / "pilco" / "logs" / "scalars" / "data" / "rejected_transitions.csv").read_text().split()
-    assert [row.split(",")[:2] for row in rows] == [["200", "1.0"], ["400", "0.0"]]
+    assert [row.split(",")[:2] for row in rows] == [["step", "value"], ["200", "1.0"], ["400", "0.0"]]
     model = torch.load(tmp_path / "pilco" / "checkpoint.pt", weights_only=False)["objects"]["model"]
     assert all(bool(torch.isfinite(v).all()) for v in model.values() if v.is_floating_point())
 

@@ -8,8 +8,7 @@ from pathlib import Path
 import pytest
 
 from torchrl_mbrl.bench.config import find_recipes
-from torchrl_mbrl.record import ConfigError
-from torchrl_mbrl.record.schema import describe_devices
+from torchrl_mbrl.recipe import ConfigError, describe_devices
 from torchrl_mbrl.suite import ENV_NAMES
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -64,8 +63,8 @@ def test_every_recipe_default_validates_on_every_env(recipe_config, algo):
         ("gt_rs", ["model=probabilistic"], [f"{k}: missing (model=probabilistic learns a model)" for k in (
             "num_members", "hidden_sizes", "activation", "weight_decay", "propagation", "sample_aleatoric",
             "whiten_targets", "model_lr",
-            "model_batch_size", "model_epochs", "holdout_ratio", "max_holdout", "holdout_from", "early_stopping",
-            "train_on", "buffer_size", "init_random_steps")]),
+            "model_batch_size", "model_epochs", "holdout_ratio", "max_holdout", "holdout_from", "train_on",
+            "early_stopping", "buffer_size", "init_random_steps")]),
     ],
 )
 def test_bad_settings_are_refused_with_one_message_per_key(recipe_config, algo, overrides, problems):

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_mbrl.record import ConfigError
+from torchrl_mbrl.recipe import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -5,12 +5,14 @@ import numpy as np
 import pytest
 import torch
 
-from torchrl_mbrl.record import ConfigError, Run
+from torchrl_mbrl.recipe import ConfigError
+from torchrl_mbrl.record import Run
 
 # small planners and models: the recipes' logic at CPU-test cost
-FAST = ["population=32", "num_elites=4", "cem_iterations=2", "horizon=5", "hidden_sizes=[32,32]", "model_epochs=2"]
+FAST = ["population=32", "horizon=5", "hidden_sizes=[32,32]", "model_epochs=2"]
+CEM = ["num_elites=4", "cem_iterations=2"]  # the CEM variants' keys (random shooting's configs have none)
 TINY = {
-    "pets_cem": ["total_steps=400", "init_random_steps=200", *FAST, "weight_decay=0"],
+    "pets_cem": ["total_steps=400", "init_random_steps=200", *FAST, *CEM, "weight_decay=0"],
     "pets_rs": ["total_steps=400", "init_random_steps=200", *FAST, "weight_decay=0"],
     "rs": ["total_steps=400", "init_random_steps=200", "frames_per_batch=200", *FAST],
     "gt_rs": ["total_steps=400", "frames_per_batch=200", "population=32", "horizon=5"],

@@ -21,7 +21,7 @@ def test_smoke(run_recipe, tmp_path):
     assert saved.algorithm == "svg" and saved.metric_stream == "train" and saved.metrics["action_selections"] == 400
     scalars = tmp_path / "svg" / "logs" / "scalars"
     for name in ("loss_actor", "loss_value", "loss_model", "importance_weight", "clip_fraction"):
-        assert (scalars / "train" / f"{name}.csv").read_text().startswith("400,"), name  # the updates after warm-up
+        assert (scalars / "train" / f"{name}.csv").read_text().startswith("step,value\n400,"), name  # the updates after warm-up
     # the buffer holds what the loss needs: the behaviour policy's log-probability, loc and scale of every action
     stored = torch.load(tmp_path / "svg" / "checkpoint.pt", weights_only=False)["objects"]["buffer"]["_storage"]["_storage"]
     assert {"action_log_prob", "loc", "scale", "next.terminated"} <= set(stored) and len(stored["loc"]) == 400
@@ -52,7 +52,7 @@ def test_a_nan_reward_is_refused_at_the_buffer_and_the_weights_stay_finite(run_r
     result = run_recipe("svg", "env=Pendulum", "logger=csv", *TINY, "total_steps=600")
     assert result.status == "finished" and result.env_steps == 600
     rejected = (tmp_path / "svg" / "logs" / "scalars" / "data" / "rejected_transitions.csv").read_text().splitlines()
-    assert [line.split(",") for line in rejected] == [["200", "0.0"], ["400", "1.0"], ["600", "0.0"]]
+    assert [line.split(",") for line in rejected] == [["step", "value"], ["200", "0.0"], ["400", "1.0"], ["600", "0.0"]]
     objects = torch.load(tmp_path / "svg" / "checkpoint.pt", weights_only=False)["objects"]
     for name in ("actor", "loss", "optim_actor", "optim_value", "optim_model"):
         assert nonfinite_tensors(objects[name]) == [], name  # policy, value, its target, model, Adam's moments

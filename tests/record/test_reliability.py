@@ -16,10 +16,8 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_mbrl.finite import NonFiniteError
-from torchrl_mbrl.record import (
-    ConfigError, DamagedCheckpointError, ResumeSettingsError, Run, RunDirBusyError, RunResults, RunSettings,
-    check_config,
-)
+from torchrl_mbrl.recipe import ConfigError, RunSettings, check_config
+from torchrl_mbrl.record import DamagedCheckpointError, ResumeSettingsError, Run, RunDirBusyError, RunResults
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -98,7 +96,7 @@ def test_checkpoints_are_written_atomically_and_the_previous_one_is_kept(tmp_pat
 
 
 def test_a_damaged_checkpoint_from_the_command_line_is_one_line_and_exit_2(tmp_path):
-    from torchrl_mbrl.record import exit_on_config_error
+    from torchrl_mbrl.recipe import exit_on_config_error
 
     _finished_run(tmp_path)
     (tmp_path / "run" / "checkpoint.pt").write_bytes(b"garbage")
@@ -189,22 +187,22 @@ def test_ctrl_c_records_interrupted(tmp_path):
 
 @pytest.mark.parametrize("signum, raised", [(signal.SIGTERM, SystemExit), (signal.SIGINT, KeyboardInterrupt)])
 def test_a_signal_during_a_checkpoint_waits_for_its_files(tmp_path, monkeypatch, signum, raised):
-    import torchrl_mbrl.record.run as run_module
+    import torchrl_mbrl.record.checkpoint as checkpoint_module
 
     run = _run(tmp_path)
-    real_save = run_module.save_checkpoint
+    real_save = checkpoint_module.save_checkpoint
 
     def save_then_signal(*args, **kwargs):
-        run._on_signal(signum, None)  # arrives mid-write: deferred
+        run._signals.handle(signum, None)  # arrives mid-write: deferred
         return real_save(*args, **kwargs)
 
-    monkeypatch.setattr(run_module, "save_checkpoint", save_then_signal)
+    monkeypatch.setattr(checkpoint_module, "save_checkpoint", save_then_signal)
     with pytest.raises(raised), run:
         run.record(_batch([1, 1], [False, True]))
         run.checkpoint({"net": torch.nn.Linear(2, 2)})
     assert RunResults.load(tmp_path / "run" / "results.json").status == "interrupted"
     assert _run(tmp_path, resume=True).restore({"net": torch.nn.Linear(2, 2)})  # the checkpoint is whole
-    assert signal.getsignal(signal.SIGTERM) is not run._on_signal  # the run's handlers are gone with it
+    assert signal.getsignal(signal.SIGTERM) != run._signals.handle  # the run's handlers are gone with it
 
 
 def test_a_rotation_cut_short_is_finished_on_resume(tmp_path):
@@ -227,7 +225,7 @@ def test_a_checkpoint_from_before_checksums_still_resumes(tmp_path, caplog):
 
 
 def test_an_existing_run_without_resume_is_one_line_and_exit_2(tmp_path):
-    from torchrl_mbrl.record import exit_on_config_error
+    from torchrl_mbrl.recipe import exit_on_config_error
 
     _finished_run(tmp_path)
     with pytest.raises(SystemExit) as caught, exit_on_config_error():
@@ -285,6 +283,24 @@ def test_a_resume_refuses_a_smaller_budget_naming_the_recorded_one(tmp_path):
         smaller.restore({})
 
 
+
+def test_a_resume_ignores_keys_the_settings_no_longer_have_and_refuses_changed_ones(tmp_path):
+    """A checkpoint that recorded a key the recipe no longer reads (a placeholder an older schema required)
+    resumes; a key both record with different values, or one the recipe gained, is refused."""
+    def run(config, resume):
+        return Run(tmp_path / "run", algorithm="x", env="Pendulum", seed=0, total_steps=100, progress=False,
+                   logger="none", config=config, resume=resume)
+
+    first = run({"population": 8, "num_elites": 1}, False)
+    first.record(_batch([1, 1], [False, True]))
+    first.checkpoint({})
+    first.finish()
+    assert run({"population": 8}, True).restore({})
+    with pytest.raises(ResumeSettingsError, match=r"population \(8 in the checkpoint, 9 now\)"):
+        run({"population": 9}, True).restore({})
+    with pytest.raises(ResumeSettingsError, match=r"horizon \(None in the checkpoint, 5 now\)"):
+        run({"population": 8, "horizon": 5}, True).restore({})
+
 def test_log_rows_indexed_by_epochs_are_truncated_at_the_checkpoint(tmp_path):
     """A model fit logs per epoch (its own index, running ahead of the env steps): a resume cuts every log back
     to the rows it had at the checkpoint, so the redone epochs are not written twice."""
@@ -299,7 +315,7 @@ def test_log_rows_indexed_by_epochs_are_truncated_at_the_checkpoint(tmp_path):
     resumed = _run(tmp_path, resume=True)
     assert resumed.restore({})
     scalars = tmp_path / "run" / "logs" / "scalars" / "model"
-    assert len((scalars / "train_loss.csv").read_text().splitlines()) == 5
+    assert (scalars / "train_loss.csv").read_text().splitlines() == ["step,value"] + [f"{e},{1.0 / (e + 1)}" for e in range(5)]
     assert (scalars / "new_metric.csv").read_text() == ""
 
 

@@ -49,7 +49,7 @@ def test_restore_truncates_the_logs_and_the_episodes(tmp_path):
     assert resumed.env_steps == 2 and resumed.results.episode_returns == [2.0]
     torch.testing.assert_close(restored.weight, weights.weight - 1.0)
     lines = (tmp_path / "run" / "logs" / "scalars" / "train" / "episode_return.csv").read_text().splitlines()
-    assert lines == ["2,2.0"]
+    assert lines == ["step,value", "2,2.0"]
 
 
 def test_action_timing_is_reported_and_survives_a_resume(tmp_path):
@@ -287,3 +287,43 @@ def test_results_and_checkpoints_from_before_the_phases_still_load(tmp_path):
         pass
     resumed.save_results()
     assert list(RunResults.load(path).phase_seconds) == ["model_fit"]
+
+
+def test_a_nested_block_of_another_name_is_a_sub_phase_counted_once(tmp_path, monkeypatch):
+    clock = FakeClock()
+    monkeypatch.setattr("time.perf_counter", clock)
+    run = _run(tmp_path, logger="none")
+    with run.timed("policy_update") as update:
+        clock.advance(1.0)
+        with run.timed("imagination") as imagination:  # a finer split of the update: its seconds stay in it
+            clock.advance(2.0)
+            with run.timed("evaluation"):  # one of the run's phases: out of the update and the sub-phase
+                clock.advance(4.0)
+            with run.timed("rollout") as rollout:
+                clock.advance(0.5)
+    assert (imagination.name, rollout.name) == ("policy_update/imagination", "policy_update/imagination/rollout")
+    assert update.seconds == 7.5 and imagination.seconds == 6.5
+    assert run.phase_seconds == {"policy_update": 3.5, "evaluation": 4.0}
+    # a sub-phase holds its own sub-phases, as a phase holds its sub-phases
+    assert run.subphase_seconds == {"policy_update/imagination": 2.5, "policy_update/imagination/rollout": 0.5}
+    run.add_seconds("relabelling", 1.25)  # measured elsewhere
+    run.add_seconds("policy_update/imagination", 0.5)
+    run.checkpoint({})
+    saved = RunResults.load(tmp_path / "run" / "results.json")
+    assert saved.phase_seconds == {"policy_update": 3.5, "evaluation": 4.0, "relabelling": 1.25}
+    assert saved.subphase_seconds["policy_update/imagination"] == 3.0
+    resumed = _run(tmp_path, logger="none", resume=True)
+    assert resumed.restore({}) and resumed.subphase_seconds == saved.subphase_seconds
+    for phase, seconds in (("Model fit", 1.0), ("model_fit/", 1.0), ("model_fit", -1.0), ("model_fit", float("nan"))):
+        with pytest.raises(ValueError, match="phase names are lowercase|seconds must be a finite number >= 0"):
+            resumed.add_seconds(phase, seconds)
+
+
+def test_a_summary_total_grows_with_each_addition_and_refuses_nan(tmp_path):
+    run = Run(tmp_path / "run", algorithm="x", env="Pendulum", seed=0, total_steps=10, logger="none", progress=False)
+    run.add_to_summary("ppo_s", 1.5)
+    run.add_to_summary("ppo_s", 0.25)
+    assert run.results.metrics["ppo_s"] == 1.75
+    with pytest.raises(ValueError, match="ppo_s: amount must be finite, got nan"):
+        run.add_to_summary("ppo_s", float("nan"))
+    assert run.results.metrics["ppo_s"] == 1.75

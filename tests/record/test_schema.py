@@ -6,8 +6,7 @@ from dataclasses import dataclass
 import pytest
 from omegaconf import OmegaConf
 
-from torchrl_mbrl.record import ConfigError, RunSettings, check_config, setting
-from torchrl_mbrl.record.schema import describe_devices
+from torchrl_mbrl.recipe import ConfigError, RunSettings, check_config, describe_devices, setting
 
 
 @dataclass

@@ -6,13 +6,14 @@
     python -m torchrl_mbrl.bench report config=benchmarks/sweeps/small_envs.yaml      # or dir=<sweep folder>
 
 ``run`` and ``status`` take the sweep settings of :class:`~torchrl_mbrl.bench.SweepConfig` as ``key=value``;
-``report`` takes ``dir`` (the sweep folder; default ``out/name`` of the settings), ``to`` (default
-``<dir>/report``) and ``window``. ``run`` exits with status 1 if any run failed, was interrupted or has a
+``report`` takes ``dir`` (the sweep folder, or several as ``[a,b]``, reported together; default ``out/name`` of
+the settings), ``to`` (default ``<dir>/report``; several folders need one), ``window`` and ``tables`` (only those
+tables, e.g. ``[overview]``). ``run`` exits with status 1 if any run failed, was interrupted or has a
 damaged ``results.json`` / ``job.json`` (named, not run; the others go on). A run whose ``results.json``
 recorded other settings than the sweep now asks for (an edited sweep file) is ``stale`` in ``status``; ``run``
 moves it aside, whole, to ``<run>.stale-<n>/`` and runs it again; ``report`` lists it apart. A user error (an
 unknown setting, algorithm or env, a missing file, bad seeds) prints one line and exits with status 2; ``--help``
-prints this.
+prints this and every sweep setting with its default.
 """
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ from torchrl_mbrl.bench.grid import expand_grid, resolve_job_configs
 from torchrl_mbrl.bench.jobs import describe_settings, job_status, stale_run
 from torchrl_mbrl.bench.report import write_report
 from torchrl_mbrl.bench.sweep import run_sweep
+from torchrl_mbrl.recipe.help import dataclass_help
 
 COMMANDS = ("run", "status", "report")
 
@@ -35,22 +37,31 @@ COMMANDS = ("run", "status", "report")
 def _report(args: list[str]) -> int:
     values = parse_overrides(args)
     base = yaml.safe_load(Path(values.pop("config")).read_text()) if "config" in values else {}
-    valid = ("dir", "to", "window", "name", "out")
+    valid = ("dir", "to", "window", "name", "out", "tables")
     unknown = sorted(set(values) - set(valid))
     if unknown:
         raise ValueError(f"unknown report setting(s) {', '.join(unknown)}; valid: config, {', '.join(valid)}")
     settings = SweepConfig(name=values.get("name", base.get("name", "sweep")), out=values.get("out", base.get("out", "runs/bench")))
-    sweep_dir = Path(values.get("dir") or settings.sweep_dir)
-    out = write_report(sweep_dir, values.get("to"), window=int(values.get("window", base.get("window", 5000))))
-    print((out / "report.md").read_text())
+    dirs = values.get("dir") or settings.sweep_dir
+    sweep_dir = [Path(d) for d in dirs] if isinstance(dirs, list) else Path(dirs)
+    out = write_report(sweep_dir, values.get("to"), window=int(values.get("window", base.get("window", 5000))),
+                       tables=values.get("tables"))
+    if not values.get("tables"):  # only the tables asked for: no report.md
+        print((out / "report.md").read_text())
     print(f"report written to {out}")
     return 0
+
+
+def help_text() -> str:
+    """This module's docstring, then every sweep setting: its type, default and description
+    (:class:`~torchrl_mbrl.bench.SweepConfig`)."""
+    return f"{__doc__.rstrip()}\n\nsweep settings (key=value, or keys of a config=<file>.yaml):\n{dataclass_help(SweepConfig)}"
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] in ("-h", "--help", "help"):
-        print(__doc__)
+        print(help_text())
         return 0
     if not argv or argv[0] not in COMMANDS:
         print(__doc__)

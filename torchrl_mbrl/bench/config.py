@@ -7,25 +7,30 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib.metadata
 import importlib.util
+import json
 import os
 import re
 import sys
 import types
+import urllib.parse
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from torchrl_mbrl.recipe.footprint import Plan
 from torchrl_mbrl.suite import ENV_NAMES
 
 __all__ = [
-    "LAUNCHERS", "NOISE_MODES", "SCHEMES", "Recipe", "SweepConfig", "find_recipes", "find_recipes_dir",
-    "load_sweep_config", "parse_overrides",
+    "LAUNCHERS", "NOISE_MODES", "RECIPES_DIR_VARIABLE", "SCHEMES", "Recipe", "SweepConfig", "find_recipes",
+    "find_recipes_dir", "load_sweep_config", "parse_overrides",
 ]
 
 LAUNCHERS = ("local", "ray", "slurm")
+RECIPES_DIR_VARIABLE = "TORCHRL_MBRL_RECIPES_DIR"  # where the recipes are, for a harness run outside a checkout's root
 NOISE_MODES = ("one_at_a_time", "product")
 # The paper's early-termination schemes (appendix): (ET env?, the planning settings each run gets)
 SCHEMES: dict[str, tuple[bool, dict[str, Any]]] = {
@@ -69,7 +74,7 @@ class SweepConfig:
         logger / wandb_project / wandb_mode: the recipes' logger (CSV always with ``csv``; ``wandb`` for one
             wandb group per sweep).
         window: env steps of the final-performance window (the paper's 5000).
-        recipes_dir: where the recipes live (default: ``./recipes``, else the repository's).
+        recipes_dir: where the recipes live (default: ``$TORCHRL_MBRL_RECIPES_DIR``, else ``./recipes``).
         dry_run: print the grid and stop.
     """
 
@@ -222,7 +227,11 @@ def _is_number(value: Any) -> bool:
 class Recipe:
     """One algorithm's entry point and config: ``recipes/<folder>/<folder>.py`` with either ``config.yaml``
     (a folder of one algorithm, named after it) or one ``<algo>.yaml`` per algorithm of a family (e.g.
-    ``recipes/shooting/pets_cem.yaml``, run with ``--config-name pets_cem``)."""
+    ``recipes/shooting/pets_cem.yaml``, run with ``--config-name pets_cem``).
+
+    The script declares, beside its ``train``, what the harness needs to know of it: ``DISPLAY_NAME``,
+    ``PAPER_KEY`` (each a value, or for a family a dict algorithm -> value) and ``schedule(cfg, total_steps)``
+    (:mod:`torchrl_mbrl.recipe.footprint`), read by :attr:`display_name`, :attr:`paper_key` and :meth:`plan`."""
 
     name: str
     script: Path
@@ -235,6 +244,40 @@ class Recipe:
 
     def defaults(self) -> dict[str, Any]:
         return yaml.safe_load(self.config.read_text())
+
+    @property
+    def display_name(self) -> str:
+        """The algorithm's name in tables and plots: the recipe's ``DISPLAY_NAME``."""
+        return self._declared("DISPLAY_NAME", str, "a str")
+
+    @property
+    def paper_key(self) -> str | None:
+        """The algorithm's key in the paper's tables (``paper_results.json``): the recipe's ``PAPER_KEY``; None
+        where the paper has no row for it."""
+        return self._declared("PAPER_KEY", (str, type(None)), "a str or None")
+
+    def plan(self, cfg: Any, total_steps: int) -> Plan:
+        """The recipe's ``schedule(cfg, total_steps)``: the batches and per-batch work of a run of ``total_steps``
+        env steps at the settings ``cfg`` (what :meth:`settings` returns)."""
+        schedule = getattr(self.module(), "schedule", None)
+        if not callable(schedule):
+            raise ValueError(f"{self.script} has no schedule(cfg, total_steps) -> Plan beside its train")
+        return schedule(cfg, total_steps)
+
+    def _declared(self, name: str, kind: type | tuple[type, ...], expected: str) -> Any:
+        """The module-level ``name`` of the recipe: a value, or for a family of variants a dict variant -> value."""
+        module = self.module()
+        if not hasattr(module, name):
+            raise ValueError(f"{self.script} declares no {name} (a value, or a dict variant -> value) beside its train")
+        value = getattr(module, name)
+        if isinstance(value, dict):
+            if self.name not in value:
+                raise ValueError(f"{self.script}: {name} has no entry for the variant {self.name!r}; "
+                                 f"it has {', '.join(map(repr, value))}")
+            value = value[self.name]
+        if not isinstance(value, kind):
+            raise ValueError(f"{self.script}: {name} of {self.name!r} is {value!r}; expected {expected}")
+        return value
 
     def module(self) -> types.ModuleType:
         """The recipe script imported as a module (once per process): its ``configure`` and ``train``."""
@@ -256,7 +299,7 @@ class Recipe:
 
         Raises:
             ValueError: an override Hydra refuses (an unknown key, bad syntax), or the recipe's
-                :class:`~torchrl_mbrl.record.ConfigError` naming every bad key.
+                :class:`~torchrl_mbrl.recipe.ConfigError` naming every bad key.
         """
         from hydra import compose, initialize_config_dir
         from hydra.errors import HydraException
@@ -289,12 +332,35 @@ def find_recipes(path: str | os.PathLike | None = None) -> dict[str, Recipe]:
 
 
 def find_recipes_dir(path: str | os.PathLike | None = None) -> Path:
-    """``path``, else ``./recipes``, else the repository's ``recipes/`` (an editable install)."""
-    candidates = [Path(path)] if path else [Path.cwd() / "recipes", Path(__file__).resolve().parents[2] / "recipes"]
-    for candidate in candidates:
+    """The recipes folder: ``path`` (a sweep's ``recipes_dir``), else ``$TORCHRL_MBRL_RECIPES_DIR``, else
+    ``./recipes`` (a checkout's root), else the ``recipes/`` of the checkout this package is installed from in
+    editable mode (``pip install -e``, as the README installs it)."""
+    if path:
+        candidates = [(Path(path), "recipes_dir")]
+    elif os.environ.get(RECIPES_DIR_VARIABLE):
+        candidates = [(Path(os.environ[RECIPES_DIR_VARIABLE]), f"${RECIPES_DIR_VARIABLE}")]
+    else:
+        candidates = [(Path.cwd() / "recipes", "the working directory")]
+        checkout = editable_checkout()
+        if checkout is not None:
+            candidates.append((checkout / "recipes", "the editable install's checkout"))
+    for candidate, _ in candidates:
         if candidate.is_dir():
             return candidate.resolve()
-    raise ValueError(f"no recipes folder at {', '.join(map(str, candidates))}: pass recipes_dir=...")
+    tried = ", ".join(f"{candidate} (from {source})" for candidate, source in candidates)
+    raise ValueError(f"no recipes folder at {tried}: pass recipes_dir=<folder> to the sweep, or set "
+                     f"{RECIPES_DIR_VARIABLE}=<folder>, or run from the repository's root")
+
+
+def editable_checkout() -> Path | None:
+    """The source folder of an editable install of this package (pip's ``direct_url.json``); None otherwise."""
+    for distribution in importlib.metadata.distributions(name="torchrl_mbrl"):  # an egg-info in the source
+        text = distribution.read_text("direct_url.json")                         # folder may come first
+        info = json.loads(text) if text else {}
+        url = urllib.parse.urlparse(info.get("url", ""))
+        if info.get("dir_info", {}).get("editable") and url.scheme == "file":
+            return Path(urllib.parse.unquote(url.path))
+    return None
 
 
 def parse_overrides(overrides: list[str]) -> dict[str, Any]:

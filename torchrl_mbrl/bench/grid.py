@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from torchrl_mbrl.bench.config import SCHEMES, SweepConfig
-from torchrl_mbrl.record import ConfigError, host_checks
+from torchrl_mbrl.recipe import ConfigError, host_checks
 
 __all__ = ["Job", "check_job_settings", "expand_grid", "resolve_job_configs", "variant_name"]
 

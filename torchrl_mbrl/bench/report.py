@@ -3,15 +3,22 @@
 Writes, under ``<sweep>/report/`` (or ``out=``):
 
     report.md                 every table below, with the runs' status
+    overview.md / .csv        ours (mean ± std, seeds, budget) beside the paper's Table 1, algorithms x envs: the
+                              one table of results a reader needs, with the command that regenerates it
     table1.md / .csv          final performance, algorithms x envs (the paper's Table 1)
     noise.md / .csv           noisy envs (sigma_o, sigma_a), per env
     hyperparameters.md / .csv the hyper-parameter grid (e.g. planning horizon x population)
     termination.md / .csv     the early-termination schemes A-E
     wall_clock.md / .csv      hours per run and the real-time test; where the runs timed their phases, the
                               seconds per 1,000 env steps of each phase (wall_clock_phases.csv)
-    curves/<env>.png          learning curves of the algorithms, mean over seeds, the seeds' range shaded
+    curves/<env>.png          learning curves of the algorithms, mean over seeds, shaded between the seeds' min and
+                              max, the paper's value a dashed line; a log x-axis where budgets differ over 10x
     curves/<algo>_<env>_variants.png   the same for the variants (noise, scheme, grid point) of one algorithm
     curves/<algo>/<env>/<variant>.csv   per-seed curves: step,return,seed
+
+The CSVs hold plain numbers (``4000``, not ``4,000``); only the Markdown is formatted. Several sweep folders
+(``dir=[a,b]``) are reported together, each run named by its folder; ``tables=[overview]`` writes only the
+tables named.
 
 A table is written only when the sweep has runs for it. Every number is computed from the runs'
 ``results.json``; the published ones come from ``paper_results.json`` (transcribed from the paper).
@@ -29,16 +36,17 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import math
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
-from torchrl_mbrl.bench.config import SCHEMES, find_recipes
+from torchrl_mbrl.bench.config import SCHEMES, Recipe, find_recipes, find_recipes_dir
 from torchrl_mbrl.bench.grid import Job, variant_name
 from torchrl_mbrl.bench.jobs import JOB_FILE, STALE_DIR, STALE_FILE, describe_settings, error_line, stale_settings
 from torchrl_mbrl.bench.metrics import (action_seconds, final_performance, finite_episodes, learning_curve, mean_std,
@@ -49,24 +57,87 @@ from torchrl_mbrl.record.results import DamagedFileError, read_json
 from torchrl_mbrl.record.run import RESUMABLE_CHANGES
 from torchrl_mbrl.record.timing import PHASES
 
-__all__ = ["RunRecord", "collect_runs", "display_name", "paper_results", "write_report"]
+__all__ = ["TABLES", "RunRecord", "collect_runs", "display_name", "paper_key", "paper_results", "paper_value",
+           "write_curves", "write_report"]
 
-DISPLAY = {"gt_cem": "GT-CEM", "gt_rs": "GT-RS", "rs": "RS", "mb_mf": "MB-MF", "pets_cem": "PETS-CEM",
-           "pets_rs": "PETS-RS", "me_trpo": "ME-TRPO", "gps": "GPS", "pilco": "PILCO", "svg": "SVG", "mb_mpo": "MB-MPO",
-           "slbo": "SLBO", "ppo": "PPO", "trpo": "TRPO", "td3": "TD3", "sac": "SAC", "ilqg": "iLQG", "random": "Random"}
+log = logging.getLogger(__name__)
 NOISE_KEYS = ("obs_noise", "action_noise")
 #: settings that differ from run to run of one row by design (or do not change results): never "mixed settings"
 PER_RUN = {"seed", *RESUMABLE_CHANGES} - {"total_steps"}
 
 
+def _recipes_folder() -> Path | None:
+    """The recipes folder (:func:`~torchrl_mbrl.bench.config.find_recipes_dir`); None outside a checkout."""
+    try:
+        return find_recipes_dir()
+    except ValueError:
+        return None
+
+
+@cache
+def _recipes_in(folder: Path) -> dict[str, Recipe]:
+    return find_recipes(folder)
+
+
+def _recipes() -> dict[str, Recipe]:
+    """The checkout's recipes, which declare each algorithm's names; none where the report runs outside one."""
+    folder = _recipes_folder()
+    return {} if folder is None else _recipes_in(folder)
+
+
+@cache
+def _names(folder: Path | None, algo: str) -> tuple[str, str | None]:
+    """``algo``'s display name and paper key, as its recipe in ``folder`` declares them; where none does, the
+    name upper-cased (``PETS-CEM`` for ``pets_cem``) and the name itself."""
+    recipe = None if folder is None else _recipes_in(folder).get(algo)
+
+    def declared(name: str, fallback: Any) -> Any:
+        try:
+            return fallback if recipe is None else getattr(recipe, name)
+        except Exception as error:  # noqa: BLE001 - a report reads results; a recipe that fails to import
+            # here (a missing simulator, a declaration it lacks) costs only its name
+            log.warning("%s: the recipe's %s could not be read (%s); using %r", algo, name, error, fallback)
+            return fallback
+
+    return declared("display_name", algo.upper().replace("_", "-")), declared("paper_key", algo)
+
+
 def display_name(algo: str) -> str:
-    return DISPLAY.get(algo, algo.upper().replace("_", "-"))
+    """The algorithm's name in tables and plots: its recipe's ``DISPLAY_NAME``."""
+    return _names(_recipes_folder(), algo)[0]
+
+
+def paper_key(algo: str) -> str | None:
+    """The algorithm's key in ``paper_results.json``: its recipe's ``PAPER_KEY`` (None: the paper has no row for
+    it)."""
+    return _names(_recipes_folder(), algo)[1]
 
 
 @cache
 def paper_results() -> dict[str, Any]:
     """The paper's numbers (Table 1, wall-clock, noise and early-termination tables) as shipped data."""
     return json.loads(resources.files("torchrl_mbrl.bench").joinpath("paper_results.json").read_text())
+
+
+#: the budget (env steps) of the paper's Table 1, its noise and early-termination tables
+PAPER_STEPS = 200_000
+#: budgets further apart than this share a log x-axis in one figure (a 400-step run on a linear axis of 200,000
+#: steps is a few pixels at its left edge)
+LOG_X_RATIO = 10
+
+
+def paper_value(algo: str, env: str, axes: dict[str, Any] | None = None) -> list[float] | None:
+    """The paper's ``[mean, std]`` for a run of ``algo`` on ``env`` with ``axes`` (its study variant): Table 1 for
+    the base variant, the noise table for one noise level, the early-termination table for a scheme; None where
+    the paper has none (or reports N. A.)."""
+    paper, axes = paper_results(), axes or {}
+    if not axes:
+        return paper["table1"].get(paper_key(algo), {}).get(env)
+    if len(axes) == 1 and set(axes) <= set(NOISE_KEYS):
+        return paper["noise"].get(paper_key(algo), {}).get(env, {}).get(variant_name(axes))
+    if set(axes) == {"scheme"}:
+        return paper["termination"].get(paper_key(algo), {}).get(env.removesuffix("-ET"), {}).get(axes["scheme"])
+    return None
 
 
 @dataclass
@@ -84,6 +155,7 @@ class RunRecord:
     key: str = ""  # the run folder, relative to the sweep folder: what the report names it by
     stale: dict[str, tuple[Any, Any]] | None = None  # a stale run: {setting: (recorded, the sweep's)}
     moved_from: str | None = None  # a stale run bench run moved aside: the folder (key) it was in
+    sweep: str = ""  # the sweep folder it was found in, as given to the report
 
     @property
     def in_tables(self) -> bool:
@@ -163,6 +235,8 @@ def collect_runs(sweep_dir: str | Path) -> list[RunRecord]:
         elif differs:
             run.status, run.stale = "stale", differs
         records.append(run)
+    for run in records:
+        run.sweep = str(sweep_dir)
     return records
 
 
@@ -188,7 +262,9 @@ def _write_csv(path: Path, header: list[str], rows: list[list[Any]]) -> None:
 
 
 def _algo_order(algos: set[str]) -> list[str]:
-    known = [a for a in DISPLAY if a in algos]
+    """The algorithms in the rows' order of the paper's Table 1, then those it has no row for, by name."""
+    rows = list(paper_results()["table1"])
+    known = sorted((a for a in algos if paper_key(a) in rows), key=lambda a: (rows.index(paper_key(a)), a))
     return known + sorted(algos - set(known))
 
 
@@ -197,9 +273,20 @@ def _env_order(envs: set[str]) -> list[str]:
     return sorted(envs, key=lambda e: order.index(e) if e in order else len(order))
 
 
+def _budgets(runs: list[RunRecord]) -> list[int]:
+    return sorted({r.results.total_steps for r in runs if r.results is not None})
+
+
 def _steps_label(runs: list[RunRecord]) -> str:
-    steps = sorted({r.results.total_steps for r in runs if r.results is not None})
-    return "/".join(f"{s:,}" for s in steps)
+    """The runs' budgets for Markdown: ``4,000`` or ``4,000/10,000``."""
+    return "/".join(f"{s:,}" for s in _budgets(runs))
+
+
+def _steps_csv(runs: list[RunRecord]) -> int | str:
+    """The runs' budgets for a CSV: a plain number (``4000``), or ``4000/10000`` for a row mixing budgets (a row
+    its ``mixed_settings`` names)."""
+    steps = _budgets(runs)
+    return steps[0] if len(steps) == 1 else "/".join(map(str, steps))
 
 
 def run_metric(run: RunRecord, window: int) -> float:
@@ -208,9 +295,11 @@ def run_metric(run: RunRecord, window: int) -> float:
 
 
 def _differing_keys(configs: list[dict[str, Any]], skip: set[str]) -> list[str]:
-    """The settings whose value is not the same in every one of ``configs`` (in the first config's key order)."""
-    keys = list(dict.fromkeys(k for c in configs for k in c if k not in skip))
-    return [k for k in keys if len({json.dumps(c.get(k), sort_keys=True, default=str) for c in configs}) > 1]
+    """The settings whose value is not the same in every one of ``configs`` (in the first config's key order). A key
+    some configs lack (a setting the recipe gained or stopped recording since a run) cannot be compared, as in
+    :func:`~torchrl_mbrl.bench.jobs.stale_settings`."""
+    keys = [k for k in dict.fromkeys(k for c in configs for k in c) if k not in skip and all(k in c for c in configs)]
+    return [k for k in keys if len({json.dumps(c[k], sort_keys=True, default=str) for c in configs}) > 1]
 
 
 class _Group:
@@ -274,10 +363,10 @@ def table1(records: list[RunRecord], window: int):
             row = [f"{display_name(algo)} ({_steps_label(runs) or '-'} steps)"]
             for env in envs:
                 g = groups.get((algo, env, "base"))
-                published = paper.get(algo, {}).get(env)
+                published = paper.get(paper_key(algo), {}).get(env)
                 row.append((g.cell() if g else "") + _paper_cell(published))
                 if g and g.runs:
-                    csv_rows.append([algo, env, g.mean, g.std, len(g.runs), _steps_label(g.runs),
+                    csv_rows.append([algo, env, g.mean, g.std, len(g.runs), _steps_csv(g.runs),
                                      *(published if published else ["", ""]), *g.csv()])
             rows.append(row)
         tables.append(_markdown(["algorithm", *envs], rows))
@@ -305,7 +394,7 @@ def noise_table(records: list[RunRecord], window: int):
             row = [display_name(algo)]
             for variant in variants:
                 g = groups.get((algo, env, variant))
-                published = paper.get(algo, {}).get(env, {}).get("clean" if variant == "base" else variant)
+                published = paper.get(paper_key(algo), {}).get(env, {}).get("clean" if variant == "base" else variant)
                 row.append((g.cell() if g else "") + _paper_cell(published))
                 if g and g.runs:
                     csv_rows.append([algo, env, variant, g.mean, g.std, len(g.runs), *(published or ["", ""]), *g.csv()])
@@ -363,7 +452,7 @@ def termination_table(records: list[RunRecord], window: int):
             row = [display_name(algo), env]
             for s in schemes:
                 g = groups.get((algo, env, variant_name({"scheme": s})))
-                published = paper.get(algo, {}).get(env, {}).get(s)
+                published = paper.get(paper_key(algo), {}).get(env, {}).get(s)
                 row.append((g.cell() if g else "") + _paper_cell(published))
                 if g and g.runs:
                     csv_rows.append([algo, env, s, g.mean, g.std, len(g.runs), *(published or ["", ""]), *g.csv()])
@@ -396,14 +485,14 @@ def wall_clock_table(records: list[RunRecord]):
             per_action = float(np.mean(seconds)) if seconds else None
             fast = [v for v in (real_time(r.results) for r in runs) if v is not None]
             verdicts += fast
-            published = paper_hours.get(algo, {}).get(env)
+            published = paper_hours.get(paper_key(algo), {}).get(env)
             mark = "" if not fast else (" ✓" if all(fast) else " ✗")
             text = f"{hours:.2g} h" + (f", {per_action * 1e3:.2f} ms/act{mark}" if per_action is not None else "")
             row.append(text + (f" ({published} h)" if published is not None else ""))
             csv_rows.append([algo, env, hours, per_action if per_action is not None else "", env_spec(env).dt,
-                             all(fast) if fast else "", _steps_label(runs), published if published is not None else ""])
+                             all(fast) if fast else "", _steps_csv(runs), published if published is not None else ""])
         ours = ("yes" if all(verdicts) else "no") if verdicts else "n/a"
-        theirs = {True: "yes", False: "no"}.get(paper_rt.get(algo), "n/a")
+        theirs = {True: "yes", False: "no"}.get(paper_rt.get(paper_key(algo)), "n/a")
         rows.append([*row, f"{ours} ({theirs})"])
     text = ("Wall-clock hours per run (mean over seeds) and milliseconds per action (✓: faster than the env's time "
             "step dt, the paper's real-time test; ✗: slower); real-time: every env's ✓. In brackets the paper's (200k "
@@ -444,21 +533,103 @@ def phase_table(records: list[RunRecord]):
                   "rest_s_per_1000"], csv_rows
 
 
+def _seeds(n: int) -> str:
+    return f"{n} seed" + ("s" if n != 1 else "")
+
+
+def _budget(steps: int) -> str:
+    """``200k``, ``1.5k``, ``400``: a budget in a table cell."""
+    return f"{steps / 1000:g}k" if steps >= 1000 else str(steps)
+
+
+def overview_table(records: list[RunRecord], window: int):
+    """Every (algorithm, env) the runs cover: ours (mean ± std over seeds, with the seeds and the budget) beside
+    the paper's Table 1.
+
+    The runs of one cell are grouped by sweep folder and budget (each group one mean); the cell shows the group
+    of the largest budget (the nearest the paper's), then of the most seeds, then the first sweep given. The
+    CSV has every group, ``shown`` marking the cell's."""
+    units: dict[tuple[str, str, str, int], list[RunRecord]] = {}
+    for r in records:
+        if r.in_tables and not r.axes:
+            units.setdefault((r.algo, r.env, r.sweep, r.results.total_steps), []).append(r)
+    if not units:
+        return None
+    groups = {key: _Group(runs, window) for key, runs in units.items()}
+    shown: dict[tuple[str, str], tuple[str, str, str, int]] = {}
+    for key, g in groups.items():  # in the order the sweeps were given: a tie keeps the first
+        best = shown.get(key[:2])
+        if best is None or (key[3], len(g.runs)) > (best[3], len(groups[best].runs)):
+            shown[key[:2]] = key
+    algos = _algo_order({a for a, _ in shown})
+    envs = _env_order({e for _, e in shown})
+    blocks = [[e for e in envs if e in ENV_NAMES[i:i + 6]] for i in range(0, len(ENV_NAMES), 6)]
+    others = [e for e in envs if e not in ENV_NAMES]  # envs of no paper block, in a block of their own
+    blocks = [b for b in blocks if b] + ([others] if others else [])
+    tables = []
+    for block in blocks:
+        rows = []
+        for algo in algos:
+            if not any((algo, env) in shown for env in block):
+                continue
+            row = [display_name(algo)]
+            for env in block:
+                published = paper_value(algo, env)
+                theirs = "" if published is None else f"paper {published[0]:.1f} ± {published[1]:.1f}"
+                key = shown.get((algo, env))
+                if key is None:
+                    row.append(theirs)
+                    continue
+                g = groups[key]
+                ours = f"{g.cell()} ({_seeds(len(g.runs))}, {_budget(key[3])})"
+                row.append(f"{ours} vs {theirs}" if theirs else ours)
+            rows.append(row)
+        tables.append(_markdown(["algorithm", *block], rows))
+    csv_rows = []
+    for key, g in groups.items():
+        algo, env, sweep, steps = key
+        published = paper_value(algo, env)
+        csv_rows.append([algo, env, sweep, steps, len(g.runs), g.mean, g.std, *(published or ["", ""]),
+                         shown[(algo, env)] == key, *g.csv()])
+    csv_rows.sort(key=lambda row: (algos.index(row[0]), envs.index(row[1]), -row[3]))
+    sweeps = list(dict.fromkeys(r.sweep for rs in units.values() for r in rs))
+    text = (f"Final performance of each algorithm on each env: ours as mean ± std over seeds of the mean return of "
+            f"the episodes ending in the last {window:,} env steps (the last half of shorter runs), with the seeds "
+            f"and the budget in env steps; beside it the paper's Table 1 ({PAPER_STEPS // 1000}k steps, 4 seeds). "
+            f"Where several sweeps or budgets ran a cell, it shows the largest budget, then the most seeds; "
+            f"overview.csv has every one. {CELL_NOTES}\n\nSweeps: {', '.join(f'`{s}`' for s in sweeps)}.\n\n"
+            + "\n\n".join(tables))
+    header = ["algorithm", "env", "sweep", "total_steps", "seeds", "mean", "std", "paper_mean", "paper_std", "shown"]
+    return text, [*header, *HEALTH], csv_rows
+
+
 # ---- curves --------------------------------------------------------------------------------------------------
-def write_curves(records: list[RunRecord], out: Path) -> list[Path]:
-    """Per-seed curve CSVs for every (algorithm, env, variant), and one PNG per env of the base variants."""
+def write_curves(records: list[RunRecord], out: Path, *, on_figure: Callable[[Path, Any], None] | None = None
+                 ) -> list[Path]:
+    """Per-seed curve CSVs for every (algorithm, env, variant), and the figures: one PNG per env of the base
+    variants, one per algorithm and env of its variants.
+
+    In a figure each curve is the mean over seeds, shaded between the seeds' min and max (a vertical bar for a
+    curve of one point, which is drawn as a marker); the paper's value at its budget is a dashed line of the
+    curve's colour (one legend entry for them all). Budgets more than :data:`LOG_X_RATIO` apart get a log x-axis, so that every curve keeps
+    its shape in the one figure that compares them. ``on_figure(path, figure)`` is called before each figure is
+    saved (to inspect what is drawn)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     # every run of the sweep's settings with episodes (unfinished ones too, as far as they got); not stale ones
     finished = [r for r in records if r.results is not None and r.results.episode_returns and r.status != "stale"]
     curves: dict[tuple[str, str, str], list[tuple[int, np.ndarray, np.ndarray]]] = {}
+    axes_of: dict[tuple[str, str, str], dict[str, Any]] = {}
     for r in finished:
         steps, values = learning_curve(r.results)
         if len(steps):  # a run without a finite episode has no curve (report.md names it)
             curves.setdefault((r.algo, r.base_env, r.variant), []).append((r.seed, steps, values))
+            axes_of[(r.algo, r.base_env, r.variant)] = r.axes
     written = []
     for (algo, env, variant), seeds in curves.items():
         path = out / "curves" / algo / env / f"{variant}.csv"
@@ -467,31 +638,58 @@ def write_curves(records: list[RunRecord], out: Path) -> list[Path]:
                    [[int(s), float(v), seed] for seed, steps, values in sorted(seeds, key=lambda x: x[0])
                     for s, v in zip(steps, values)])
         written.append(path)
-    def plot(title: str, lines: dict[str, list], path: Path) -> None:
-        fig, ax = plt.subplots(figsize=(6, 4))
-        for label, seeds in lines.items():
+
+    def plot(title: str, lines: dict[str, tuple[str, str, str]], path: Path) -> None:
+        """One figure of ``lines`` (legend label: curve key)."""
+        fig, ax = plt.subplots(figsize=(6.5, 4))
+        budgets, banded, papers = [], False, False
+        for label, key in lines.items():
+            seeds = curves[key]
             grid = np.unique(np.concatenate([s for _, s, _ in seeds]))
             stacked = np.stack([np.interp(grid, s, v, left=np.nan) for _, s, v in seeds])
-            (line,) = ax.plot(grid, np.nanmean(stacked, axis=0), label=f"{label} ({len(seeds)} seeds)")
+            budgets.append(int(grid[-1]))
+            # a curve of one point has no segment to draw: its marker is the curve
+            (line,) = ax.plot(grid, np.nanmean(stacked, axis=0), marker="o" if len(grid) == 1 else None,
+                              label=f"{label} ({_seeds(len(seeds))})")
             if len(seeds) > 1:  # the seeds' range
-                ax.fill_between(grid, np.nanmin(stacked, axis=0), np.nanmax(stacked, axis=0), color=line.get_color(),
-                                alpha=0.2, linewidth=0)
-        ax.set(title=title, xlabel="env steps", ylabel="episode return (5-iteration window)")
+                low, high = np.nanmin(stacked, axis=0), np.nanmax(stacked, axis=0)
+                if len(grid) == 1:
+                    ax.vlines(grid, low, high, color=line.get_color(), alpha=0.4, linewidth=4)
+                else:
+                    ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+                banded = True
+            published = paper_value(key[0], key[1], axes_of[key])
+            if published is not None:  # one legend entry says what the dashed lines are; the colour says whose
+                ax.axhline(published[0], color=line.get_color(), linestyle="--", linewidth=1, label="_paper",
+                           gid=f"paper: {label}")
+                papers = True
+        if max(budgets) > LOG_X_RATIO * min(budgets):
+            ax.set_xscale("log")
+        handles = ax.get_legend_handles_labels()[0]
+        if banded:
+            handles.append(Patch(color="grey", alpha=0.3, label="shaded: min–max over the seeds"))
+        if papers:
+            handles.append(Line2D([], [], color="grey", linestyle="--", linewidth=1,
+                                  label=f"dashed: the paper, {PAPER_STEPS // 1000}k steps (the curve's colour)"))
+        ax.set(title=title, xlabel="env steps" + (" (log scale)" if ax.get_xscale() == "log" else ""),
+               ylabel="episode return (5-iteration window)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(path, dpi=110)
+        # beside the axes, where it hides no curve
+        ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1), borderaxespad=0)
+        if on_figure is not None:
+            on_figure(path, fig)
+        fig.savefig(path, dpi=110, bbox_inches="tight")
         plt.close(fig)
         written.append(path)
 
     # one figure per env comparing the algorithms (base variants) ...
     for env in _env_order({env for _, env, variant in curves if variant == "base"}):
         algos = _algo_order({a for a, e, v in curves if e == env and v == "base"})
-        plot(env, {display_name(a): curves[(a, env, "base")] for a in algos}, out / "curves" / f"{env}.png")
+        plot(env, {display_name(a): (a, env, "base") for a in algos}, out / "curves" / f"{env}.png")
     # ... and one per algorithm and env comparing its variants (noise levels, schemes, grid points)
     for algo, env in sorted({(a, e) for a, e, v in curves if v != "base"}):
         variants = sorted(v for a, e, v in curves if (a, e) == (algo, env))
-        plot(f"{display_name(algo)} on {env}", {v: curves[(algo, env, v)] for v in variants},
+        plot(f"{display_name(algo)} on {env}", {v: (algo, env, v) for v in variants},
              out / "curves" / f"{algo}_{env}_variants.png")
     return written
 
@@ -516,10 +714,7 @@ def _settings_section(records: list[RunRecord]) -> str:
     """Per recipe, the settings every one of its runs changed from the recipe's config, and the names of those
     its runs do not share: between rows (grid points, per-env defaults) and within a row (mixed in one mean,
     detailed by :func:`_mixed_section`). Stale and damaged runs are not among them."""
-    try:
-        recipes = find_recipes()
-    except ValueError:
-        return ""
+    recipes = _recipes()
     runs = [r for r in records if r.results is not None and r.status != "stale"]
     lines = []
     for algo in _algo_order({r.algo for r in runs}):
@@ -638,41 +833,94 @@ def _status_section(records: list[RunRecord]) -> str:
     return "\n".join(lines)
 
 
-def write_report(sweep_dir: str | Path, out: str | Path | None = None, *, window: int = 5000, curves: bool = True
-                 ) -> Path:
-    """Write the report of the runs under ``sweep_dir`` to ``out`` (default ``sweep_dir/report``); returns ``out``."""
+#: the tables ``bench report`` writes, by file name
+TABLES = ("overview", "table1", "noise", "hyperparameters", "termination", "wall_clock")
+
+
+def _runs_of(sweep_dirs: list[Path]) -> list[RunRecord]:
+    """The runs of every sweep folder; with several, each named by its folder's path (keys stay unique)."""
+    records = []
+    for sweep_dir in sweep_dirs:
+        runs = collect_runs(sweep_dir)
+        if len(sweep_dirs) > 1:
+            for r in runs:
+                r.key = f"{sweep_dir.as_posix()}/{r.key}"
+                r.moved_from = r.moved_from and f"{sweep_dir.as_posix()}/{r.moved_from}"
+        records += runs
+    return records
+
+
+def _command_line(sweep_dirs: list[Path], out: Path, window: int, tables: tuple[str, ...] | None) -> str:
+    """The ``bench report`` command that writes this report again."""
+    dirs = sweep_dirs[0].as_posix() if len(sweep_dirs) == 1 else f"[{','.join(d.as_posix() for d in sweep_dirs)}]"
+    return (f"python -m torchrl_mbrl.bench report dir={dirs} to={out.as_posix()}"
+            + (f" window={window}" if window != 5000 else "") + (f" tables=[{','.join(tables)}]" if tables else ""))
+
+
+def write_report(sweep_dir: str | Path | list[str | Path], out: str | Path | None = None, *, window: int = 5000,
+                 curves: bool = True, tables: str | list[str] | None = None) -> Path:
+    """Write the report of the runs under ``sweep_dir`` to ``out``; returns ``out``.
+
+    Args:
+        sweep_dir: a sweep folder, or several, whose runs are reported together (each named by its folder).
+        out: the report folder; by default ``<sweep_dir>/report`` of a single sweep folder (several need one).
+        window: the final-performance window, in env steps.
+        curves: whether to draw the learning curves.
+        tables: only these of :data:`TABLES` (their ``.md`` and ``.csv``, no ``report.md`` and no curves); by
+            default every table, ``report.md`` and the curves.
+    """
     if window < 1:
         raise ValueError(f"window must be >= 1 env steps, got {window}")
-    records = collect_runs(sweep_dir)
+    sweep_dirs = [Path(d) for d in sweep_dir] if isinstance(sweep_dir, (list, tuple)) else [Path(sweep_dir)]
+    tables = [tables] if isinstance(tables, str) else tables
+    if not sweep_dirs:
+        raise ValueError("no sweep folder given")
+    unknown = sorted(set(tables or ()) - set(TABLES))
+    if unknown:
+        raise ValueError(f"unknown table(s) {', '.join(unknown)}; valid: {', '.join(TABLES)}")
+    if out is None and len(sweep_dirs) > 1:
+        raise ValueError(f"{len(sweep_dirs)} sweep folders: name the report folder (to=...)")
+    records = _runs_of(sweep_dirs)
     if not records:
-        raise FileNotFoundError(f"no runs (results.json or job.json) under {sweep_dir}")
-    out = Path(out) if out is not None else Path(sweep_dir) / "report"
+        raise FileNotFoundError(f"no runs (results.json or job.json) under {', '.join(map(str, sweep_dirs))}")
+    out = Path(out) if out is not None else sweep_dirs[0] / "report"
     out.mkdir(parents=True, exist_ok=True)
-    sections = [f"# Benchmark report: {Path(sweep_dir).name}\n\n{_status_section(records)}"]
-    for section in (_stale_section(records), _nonfinite_section(records, window), _settings_section(records),
-                    _mixed_section(records)):
-        if section:
-            sections.append(section)
-    tables = {
-        "table1": ("Final performance", table1(records, window)),
-        "noise": ("Noisy environments", noise_table(records, window)),
-        "hyperparameters": ("Hyper-parameter grid", hyperparameter_table(records, window)),
-        "termination": ("Early termination", termination_table(records, window)),
-        "wall_clock": ("Wall-clock time", wall_clock_table(records)),
+    selected = tuple(tables) if tables else TABLES
+    builders = {
+        "overview": ("Overview: ours beside the paper", lambda: overview_table(records, window)),
+        "table1": ("Final performance", lambda: table1(records, window)),
+        "noise": ("Noisy environments", lambda: noise_table(records, window)),
+        "hyperparameters": ("Hyper-parameter grid", lambda: hyperparameter_table(records, window)),
+        "termination": ("Early termination", lambda: termination_table(records, window)),
+        "wall_clock": ("Wall-clock time", lambda: wall_clock_table(records)),
     }
-    phases = phase_table(records)
-    if phases is not None:  # the per-phase split, inside the wall-clock section (its own CSV)
+    built = {name: (builders[name][0], builders[name][1]()) for name in TABLES if name in selected}
+    phases = phase_table(records) if "wall_clock" in built else None
+    if phases is not None and built["wall_clock"][1] is not None:  # the per-phase split, inside the wall-clock section
         text, header, rows = phases
         _write_csv(out / "wall_clock_phases.csv", header, rows)
-        title, wall = tables["wall_clock"]
-        tables["wall_clock"] = (title, (wall[0] + "\n\n### Seconds per 1,000 env steps, by phase\n\n" + text, *wall[1:]))
-    for name, (title, table) in tables.items():
+        heading, wall = built["wall_clock"]
+        wall_text = wall[0] + "\n\n### Seconds per 1,000 env steps, by phase\n\n" + text
+        built["wall_clock"] = (heading, (wall_text, *wall[1:]))
+    written = []  # the tables' sections of report.md
+    for name, (heading, table) in built.items():
         if table is None:
             continue
         text, header, rows = table
-        (out / f"{name}.md").write_text(f"## {title}\n\n{text}\n")
+        if name == "overview":  # the file a reader may meet alone: how it was made, and how to make it again
+            text = (f"Generated by `bench report` from the runs' results.json files; regenerate it, never edit it "
+                    f"by hand:\n\n    {_command_line(sweep_dirs, out, window, tables and selected)}\n\n{text}")
+        (out / f"{name}.md").write_text(f"## {heading}\n\n{text}\n")
         _write_csv(out / f"{name}.csv", header, rows)
-        sections.append(f"## {title}\n\n{text}")
+        written.append(f"## {heading}\n\n{text}")
+    if tables:
+        return out
+    title = ", ".join(d.name for d in sweep_dirs)
+    sections = [f"# Benchmark report: {title}\n\n{_status_section(records)}"]
+    for section in (_stale_section(records), _nonfinite_section(records, window), _settings_section(records),
+                    _mixed_section(records), *written):
+        if section:
+            sections.append(section)
     if curves:
         pngs = [p for p in write_curves(records, out) if p.suffix == ".png"]
         sections.append("## Learning curves\n\n" + "\n".join(f"![{p.stem}]({p.relative_to(out)})" for p in pngs))

@@ -31,9 +31,11 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import IndependentNormal
 
 from torchrl_mbrl.envs.definition import EnvDefinition, require_definition
-from torchrl_mbrl.envs.imagined import ImaginedEnv, _plain_positional
+from torchrl_mbrl.envs.imagined import ImaginedEnv, tensor_callable
+from torchrl_mbrl.envs.model_protocol import MemberModel
 from torchrl_mbrl.finite import NonFiniteError, nonfinite_tensors
 from torchrl_mbrl.modules.actors import gaussian_log_prob, gaussian_network
+from torchrl_mbrl.seeding import generator as seeded_generator
 
 __all__ = [
     "MEMBER_MODES", "BufferStartSampler", "ImaginedCollector", "InitialStateSampler", "MemberMode",
@@ -172,8 +174,7 @@ class ImaginedCollector:
         self.keys = (observation_key, action_key, member_key)
         spec = env.full_action_spec[action_key]
         self._bounds = (spec.space.low, spec.space.high) if clip_actions and isinstance(spec, Bounded) else None
-        self.generator = torch.Generator()
-        self.generator.manual_seed(seed if seed is not None else int(torch.randint(2**62, ())))
+        self.generator = seeded_generator(seed)
         self._act = self._tensor_policy(policy)
         self.compile = compile
         self._compiled_transition = None  # built on the first compiled batch
@@ -191,10 +192,11 @@ class ImaginedCollector:
         if not isinstance(policy, ProbabilisticTensorDictSequential) or len(parts) != 2:
             return None
         head, prob = parts
-        if (not _plain_positional(head) or list(head.in_keys) != [obs_key] or prob.out_keys[0] != act_key
+        net = tensor_callable(head)
+        if (net is None or list(head.in_keys) != [obs_key] or prob.out_keys[0] != act_key
                 or not set(prob.in_keys) <= set(head.out_keys)):
             return None
-        net, out_keys = head.module, list(head.out_keys)
+        out_keys = list(head.out_keys)
         dist_kwargs = dict(prob.distribution_kwargs)
         param_names = dict(zip(prob.in_keys, prob.dist_keys))
         cls = prob.distribution_class
@@ -249,21 +251,16 @@ class ImaginedCollector:
 
     # ---- members ------------------------------------------------------------------------------------------
     def _members_honoured(self):
-        """While members are chosen here, the ensemble predicts with the given member of each row."""
+        """While members are chosen here, the ensemble predicts with the given member of each row (its
+        ``propagating("fixed_model")``; a model without propagation modes always does)."""
         model = self.env.world_model
-        if self.member_mode == "model" or not hasattr(model, "assign_members"):
+        if self.member_mode == "model" or not isinstance(model, MemberModel):
             return contextlib.nullcontext()
-
-        @contextlib.contextmanager
-        def fixed():
-            saved = model.propagation
-            model.propagation = "fixed_model"
-            try:
-                yield
-            finally:
-                model.propagation = saved
-
-        return fixed()
+        if hasattr(model, "propagating"):
+            return model.propagating("fixed_model")
+        if hasattr(model, "propagation"):  # a member model with a plain propagation attribute
+            return _attribute_set_to(model, "propagation", "fixed_model")
+        return contextlib.nullcontext()
 
     def _draw_members(self, shape: tuple[int, ...], device) -> torch.Tensor:
         elites = self.env.world_model.elites
@@ -300,7 +297,7 @@ class ImaginedCollector:
         obs = obs.to(device=device, dtype=torch.float32)
         if obs.shape != (n, env.observation_dim):
             raise ValueError(f"expected start observations of shape {(n, env.observation_dim)}, got {tuple(obs.shape)}")
-        uses_members = hasattr(env.world_model, "assign_members") and (members is not None or self.member_mode != "model")
+        uses_members = isinstance(env.world_model, MemberModel) and (members is not None or self.member_mode != "model")
         if members is not None:
             members = members.to(device).reshape(n)
         elif uses_members and self.member_mode == "per_rollout":
@@ -316,7 +313,7 @@ class ImaginedCollector:
             transition = self._compiled()
         steps = []
         terminated = None
-        with swap, self._members_honoured(), set_exploration_type(ExplorationType.RANDOM), env._autocast(obs.device):
+        with swap, self._members_honoured(), set_exploration_type(ExplorationType.RANDOM), env.autocast_context(obs.device):
             for t in range(horizon):
                 if not uses_members:
                     step_members = None
@@ -345,7 +342,7 @@ class ImaginedCollector:
         reward and termination."""
         action, log_prob, dist_params = act(obs)
         model_action = action if self._bounds is None else action.clamp(*self._bounds)
-        next_obs, reward, terminated = self.env.step_tensors(obs, model_action, step_members, terminated, self.env._generator)
+        next_obs, reward, terminated = self.env.step_tensors(obs, model_action, step_members, terminated, self.env.generator)
         if self.observation_clip is not None:
             next_obs = next_obs.clamp(-self.observation_clip, self.observation_clip)
         return action, log_prob, dist_params, next_obs, reward, terminated
@@ -470,3 +467,14 @@ def drop_nonfinite_rollouts(
     rank = per_group.cumsum(-1) * per_group  # 1.. for the finite rows, 0 for the others
     keep = ((rank >= 1) & (rank <= kept_per_group)).reshape(n)
     return batch[keep], n - groups * kept_per_group
+
+
+@contextlib.contextmanager
+def _attribute_set_to(obj, name: str, value):
+    """``obj.name = value`` for the block, the old value back after it."""
+    before = getattr(obj, name)
+    setattr(obj, name, value)
+    try:
+        yield
+    finally:
+        setattr(obj, name, before)

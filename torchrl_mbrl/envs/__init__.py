@@ -12,7 +12,9 @@ from torchrl_mbrl.envs.episode import GRACE_RULES, Episode
 from torchrl_mbrl.envs.functional import RewardFunction, TerminationFunction
 from torchrl_mbrl.envs.ground_truth import GT_PROTOCOLS, GroundTruthDynamics, GroundTruthProtocol
 from torchrl_mbrl.envs.gymnasium_env import DefinitionGymnasiumEnv
-from torchrl_mbrl.envs.imagined import REWARD_OBSERVATIONS, TERMINATION_HANDLING, ImaginedEnv, TerminationHandling
+from torchrl_mbrl.envs.imagined import (
+    REWARD_OBSERVATIONS, TERMINATION_HANDLING, DynamicsModel, ImaginedEnv, TerminationHandling, tensor_callable,
+)
 from torchrl_mbrl.envs.transforms import (
     NOISE_DISTRIBUTIONS,
     ActionNoise,
@@ -32,6 +34,7 @@ __all__ = [
     "TERMINATION_HANDLING",
     "ActionNoise",
     "DefinitionEnv",
+    "DynamicsModel",
     "DefinitionGymnasiumEnv",
     "EnvDefinition",
     "Episode",
@@ -50,5 +53,6 @@ __all__ = [
     "episode_tensordict",
     "linearize",
     "load_env_state_dict",
+    "tensor_callable",
     "quadratize_reward",
 ]

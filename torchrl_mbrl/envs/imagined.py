@@ -1,23 +1,17 @@
 """Imagined rollouts: a TorchRL env over any dynamics model, with a reward, an optional termination and specs.
 
-The dynamics-model contract (learned ensembles, the true simulator, or any module of the user's):
-
-* ``predict(observation, action) -> next_observation`` over matching leading batch dimensions; it may also
-  accept the keywords ``members`` (one member index per row), ``generator`` (a ``torch.Generator`` for its
-  random draws) and ``return_reward`` (then it returns ``(next_observation, reward)``; a model that sets
-  ``learns_reward = True`` must accept it);
-* optionally ``assign_members(batch_shape, device=...)``: a member per row, drawn at reset and kept for the
-  whole rollout (TS-inf);
-* optionally ``predict_sequence(observation, actions) -> next_observations`` (``(..., H, obs_dim)`` for actions
-  ``(..., H, action_dim)``) with ``simulates_sequences`` true: :meth:`ImaginedEnv.imagine` then predicts a
-  whole open-loop sequence in one call (the true simulator's ``protocol="whole_sequence"``);
-* optionally ``distinct_particles(num_particles)``: the weights of the particles that differ when
-  particles repeat each other (see :meth:`~torchrl_mbrl.modules.EnsembleWorldModel.distinct_particles`),
-  or ``None``; planners use it to evaluate each distinct particle once.
+The dynamics-model contract (learned ensembles, the true simulator, or any module of the user's) is
+:class:`~torchrl_mbrl.envs.model_protocol.DynamicsModel`: ``predict(observation, action) -> next_observation``,
+with the keywords it declares in ``predict_keywords`` (``members``, ``generator``, ``return_reward``), and the
+optional capabilities ``assign_members`` (TS-inf members kept for a rollout), ``predict_sequence`` with
+``simulates_sequences`` (a whole open-loop sequence in one call) and ``distinct_particles`` (the particles that
+differ, for planners). The env reaches the model only through that contract, and gives its own collaborators
+(planners, :class:`~torchrl_mbrl.collectors.ImaginedCollector`) public hooks: :attr:`ImaginedEnv.generator`,
+:meth:`ImaginedEnv.autocast_context`, :meth:`ImaginedEnv.step_tensors`, :meth:`ImaginedEnv.imagine`,
+:meth:`ImaginedEnv.distinct_particles` and :func:`tensor_callable`.
 """
 from __future__ import annotations
 
-import inspect
 import warnings
 from collections.abc import Callable
 from typing import Literal, get_args
@@ -30,7 +24,13 @@ from torchrl.data import Bounded, Categorical, Composite, TensorSpec, Unbounded
 from torchrl.envs import EnvBase
 from torchrl.envs.model_based import ModelBasedEnvBase
 
-__all__ = ["REWARD_OBSERVATIONS", "TERMINATION_HANDLING", "ImaginedEnv", "TerminationHandling", "native_bfloat16"]
+from torchrl_mbrl.envs.model_protocol import DynamicsModel, MemberModel, ParticleModel, predict_keywords
+from torchrl_mbrl.seeding import generator as seeded_generator
+
+__all__ = [
+    "REWARD_OBSERVATIONS", "TERMINATION_HANDLING", "DynamicsModel", "ImaginedEnv", "TerminationHandling", "native_bfloat16",
+    "tensor_callable",
+]
 
 TerminationHandling = Literal["ignore", "mask", "penalty"]
 TERMINATION_HANDLING: tuple[str, ...] = get_args(TerminationHandling)
@@ -53,10 +53,19 @@ def native_bfloat16(device: torch.device | str) -> bool:
     return bool(getattr(cpu, "_is_avx512_bf16_supported", lambda: False)() or getattr(cpu, "_is_amx_tile_supported", lambda: False)())
 
 
-def _plain_positional(module: TensorDictModuleBase) -> bool:
-    """A TensorDictModule whose forward is exactly ``module.module(*in_keys' tensors)``: list in-keys, no
-    method, no hooks. Only those are called at tensor level."""
-    return (
+def tensor_callable(module: TensorDictModuleBase) -> Callable[..., torch.Tensor | tuple[torch.Tensor, ...]] | None:
+    """The plain network inside ``module`` when the module's forward is exactly ``network(*in_keys' tensors)``
+    writing its out-keys (a ``TensorDictModule`` with list in-keys, no method, no hooks), else ``None``. Such a
+    module can be called at tensor level, without building a TensorDict per call.
+
+    Examples:
+        >>> net = torch.nn.Linear(3, 1)
+        >>> tensor_callable(TensorDictModule(net, in_keys=["observation"], out_keys=["action"])) is net
+        True
+        >>> tensor_callable(TensorDictModule(net, in_keys={"observation": "x"}, out_keys=["action"])) is None
+        True
+    """
+    plain = (
         isinstance(module, TensorDictModule)
         and not isinstance(module.module, TensorDictModuleBase)
         and getattr(module, "_kwargs", None) is None
@@ -65,10 +74,12 @@ def _plain_positional(module: TensorDictModuleBase) -> bool:
         and not module._forward_hooks
         and not module._forward_pre_hooks
     )
+    return module.module if plain else None
 
 
 class ImaginedEnv(ModelBasedEnvBase):
-    """Rollouts of a dynamics model (the contract above), rewarded and terminated by the given functions.
+    """Rollouts of a dynamics model (a :class:`~torchrl_mbrl.envs.model_protocol.DynamicsModel`), rewarded and
+    terminated by the given functions.
 
     ``reward`` is one of:
 
@@ -116,7 +127,7 @@ class ImaginedEnv(ModelBasedEnvBase):
             autocast: the one switch for reduced-precision imagination; planners inherit it.
         seed: seeds the env's own generator: start observations, and the model's draws in :meth:`rollout`
             (default: a seed drawn from the global RNG, so ``torch.manual_seed`` fixes them). Its state
-            travels with ``state_dict()``.
+            travels with ``state_dict()``; it is :attr:`generator`.
         device: where specs and outputs live (default: the model's parameters' device, else CPU).
         observation_key / action_key / member_key: the entries read and written.
 
@@ -132,7 +143,7 @@ class ImaginedEnv(ModelBasedEnvBase):
 
     def __init__(
         self,
-        model: torch.nn.Module,
+        model: DynamicsModel,
         *,
         reward: RewardFn | TensorDictModuleBase | None = None,
         termination: TerminationFn | TensorDictModuleBase | None = None,
@@ -160,6 +171,8 @@ class ImaginedEnv(ModelBasedEnvBase):
             )
         if termination is None and termination_handling != "ignore":
             raise ValueError(f"termination_handling={termination_handling!r} needs a termination function")
+        if not isinstance(model, DynamicsModel):
+            raise TypeError(f"the model must have predict(observation, action) (a DynamicsModel), got {type(model).__name__}")
         if device is None:
             param = next(iter(model.parameters()), None)
             device = param.device if param is not None else torch.device("cpu")
@@ -168,10 +181,8 @@ class ImaginedEnv(ModelBasedEnvBase):
         obs_leaf, act_leaf = self._leaf_specs(env, observation_spec, action_spec)
         self.observation_dim, self.action_dim = obs_leaf.shape[-1], act_leaf.shape[-1]
 
-        predict = inspect.signature(model.predict).parameters
-        takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in predict.values())
-        self._predict_kwargs = {k for k in ("members", "generator", "return_reward") if takes_any or k in predict}
-        self._uses_members = hasattr(model, "assign_members")
+        self._predict_kwargs = predict_keywords(model)
+        self._uses_members = isinstance(model, MemberModel)
         if reward is None and not getattr(model, "learns_reward", False):
             raise ValueError(
                 f"{type(model).__name__} predicts no reward: pass reward= (a callable or a TensorDictModule), "
@@ -200,9 +211,8 @@ class ImaginedEnv(ModelBasedEnvBase):
         self.start_observations = (
             None if start_observations is None else start_observations.reshape(-1, self.observation_dim).to(self.device)
         )
-        self._generator = torch.Generator(device=self.device)
         # unseeded, the env's draws follow the global RNG's seed rather than the generator's fixed default
-        self._generator.manual_seed(seed if seed is not None else int(torch.randint(2**62, ())))
+        self._generator = seeded_generator(seed, self.device)
 
         obs_spec = {observation_key: obs_leaf}
         if self._uses_members:
@@ -252,8 +262,8 @@ class ImaginedEnv(ModelBasedEnvBase):
                     f"the {what} module reads {unknown}; an imagined transition has {list(keys)}"
                 )
             slots = [keys[k] for k in fn.in_keys]
-            if _plain_positional(fn):
-                inner = fn.module  # tensor-level: skip building a TensorDict at every imagined step
+            inner = tensor_callable(fn)
+            if inner is not None:  # tensor-level: skip building a TensorDict at every imagined step
 
                 def call(*tensors):
                     out = inner(*(tensors[i] for i in slots))
@@ -294,7 +304,7 @@ class ImaginedEnv(ModelBasedEnvBase):
         action = tensordict.get(self._act_key)
         members = tensordict.get(self._member_key, None) if self._uses_members else None
         prev = tensordict.get("terminated", None)
-        with self._autocast(obs.device):
+        with self.autocast_context(obs.device):
             next_obs, reward, terminated = self.step_tensors(obs, action, members, prev, self._generator)
         out = TensorDict(
             {
@@ -372,7 +382,7 @@ class ImaginedEnv(ModelBasedEnvBase):
         predicted = self.world_model.predict_sequence(observation, actions) if getattr(
             self.world_model, "simulates_sequences", False) else None
         # one autocast region for the whole horizon, so the weights are cast to bfloat16 once, not per step
-        with self._autocast(observation.device):
+        with self.autocast_context(observation.device):
             for t in range(horizon):
                 action = actions[..., t, :]
                 next_obs, reward, terminated = self.step_tensors(
@@ -392,9 +402,28 @@ class ImaginedEnv(ModelBasedEnvBase):
         )
         return returns, trajectory
 
-    # ---- shared math --------------------------------------------------------------------------------------
-    def _autocast(self, device: torch.device):
+    # ---- hooks for planners and rollout sources -------------------------------------------------------------
+    @property
+    def generator(self) -> torch.Generator:
+        """The env's own stream (start draws, and the model's draws in :meth:`rollout`); rollout sources that run
+        their own loop over :meth:`step_tensors` draw from it too. Seeded by ``seed``, saved with ``state_dict()``."""
+        return self._generator
+
+    def autocast_context(self, device: torch.device | str | None = None):
+        """The reduced-precision region of imagination on ``device`` (default: the env's): bfloat16 autocast when
+        the env was built with ``autocast=True``, else a region that changes nothing. Open it once around a
+        whole rollout, so the weights are cast once, not per step."""
+        device = torch.device(device) if device is not None else self.device
         return torch.autocast(device.type, dtype=torch.bfloat16, enabled=self.autocast)
+
+    def distinct_particles(self, num_particles: int) -> torch.Tensor | None:
+        """The model's weights of the distinct particles among ``num_particles`` (a
+        :class:`~torchrl_mbrl.envs.model_protocol.ParticleModel`), or ``None``: evaluate every particle."""
+        if not isinstance(self.world_model, ParticleModel):
+            return None
+        return self.world_model.distinct_particles(num_particles)
+
+    # ---- shared math --------------------------------------------------------------------------------------
 
     def _predict(self, obs, action, members, generator):
         kwargs = {}

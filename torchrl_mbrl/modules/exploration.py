@@ -9,6 +9,8 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType, exploration_type
 
+from torchrl_mbrl.seeding import generator
+
 __all__ = ["OrnsteinUhlenbeckNoise"]
 
 
@@ -27,7 +29,8 @@ class OrnsteinUhlenbeckNoise(TensorDictModuleBase):
         theta / sigma / mu / dt: the process (SLBO: 0.15, 0.3, 0, 1).
         reset_on_init: restart the process at episode starts (needs ``InitTracker``).
         seed: the module's own noise stream.
-        action_key / is_init_key: the entries read and written.
+        action_key / is_init_key: the entries read and written; ``is_init`` is optional (``optional_in_keys``,
+            read with ``reset_on_init`` only): rows without it keep their process.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -55,11 +58,11 @@ class OrnsteinUhlenbeckNoise(TensorDictModuleBase):
             raise ValueError(f"need theta >= 0, sigma >= 0, dt > 0; got {theta}, {sigma}, {dt}")
         self.theta, self.sigma, self.mu, self.dt = theta, sigma, mu, dt
         self.reset_on_init = reset_on_init
-        self.in_keys = [action_key] + ([is_init_key] if reset_on_init else [])
+        self.in_keys = [action_key]
+        self.optional_in_keys = [is_init_key] if reset_on_init else []  # read when present
         self.out_keys = [action_key]
         self.register_buffer("state", torch.full((action_dim,), float(mu)))
-        self.generator = torch.Generator()
-        self.generator.manual_seed(seed if seed is not None else int(torch.randint(2**62, ())))
+        self.generator = generator(seed)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if exploration_type() not in (ExplorationType.RANDOM, None):
@@ -69,7 +72,7 @@ class OrnsteinUhlenbeckNoise(TensorDictModuleBase):
         if state.shape != action.shape:  # the first call fixes the process's shape to the action's batch
             state = state.expand(action.shape).clone()
         if self.reset_on_init:
-            is_init = tensordict.get(self.in_keys[1], None)
+            is_init = tensordict.get(self.optional_in_keys[0], None)
             if is_init is not None:
                 state = torch.where(is_init.reshape(*action.shape[:-1], 1), torch.full_like(state, self.mu), state)
         noise = torch.randn(action.shape, generator=self.generator).to(state)

@@ -12,6 +12,8 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from torchrl_mbrl.progress import report
+
 __all__ = ["SparseGP", "SparseGPWorldModel", "kmeans", "minimize_keep_best", "nonfinite_rows"]
 
 log = logging.getLogger(__name__)
@@ -243,6 +245,7 @@ class SparseGP(nn.Module):
                 objective = objective - self.curb_penalty(input_std)
             if torch.isfinite(objective):
                 trace.append(float(objective.detach()))
+                report("model_fit", evaluation=len(trace), objective=trace[-1])  # a run's progress bar shows it
             return -objective / y.numel()
 
         # a line-search step to hyperparameters where K(Z, Z) is numerically singular stops at the best point

@@ -43,11 +43,13 @@ class SwitchPolicy(TensorDictModuleBase):
         self.policies = nn.ModuleDict(policies)
         self.active = next(iter(policies)) if active is None else active
         self._check(self.active)
-        in_keys, out_keys = [], []
+        in_keys, optional_in_keys, out_keys = [], [], []
         for policy in policies.values():
             in_keys += [k for k in policy.in_keys if k not in in_keys]
+            optional_in_keys += [k for k in getattr(policy, "optional_in_keys", []) if k not in optional_in_keys]
             out_keys += [k for k in policy.out_keys if k not in out_keys]
         self.in_keys, self.out_keys = in_keys, out_keys
+        self.optional_in_keys = [k for k in optional_in_keys if k not in in_keys]  # read when present
         self._templates: dict = {}  # per out key: the trailing shape and dtype of a policy's first write
 
     def _check(self, name: str) -> None:
@@ -77,7 +79,8 @@ class SwitchPolicy(TensorDictModuleBase):
     def _fill_from_writer(self, tensordict: TensorDictBase, key) -> None:
         writer = next(p for p in self.policies.values() if key in p.out_keys)
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            probe = writer(tensordict.select(*writer.in_keys, strict=False).clone())
+            keys = [*writer.in_keys, *getattr(writer, "optional_in_keys", [])]
+            probe = writer(tensordict.select(*keys, strict=False).clone())
         value = probe.get(key)
         batch = tensordict.batch_size
         self._templates[key] = (value.shape[len(batch):], value.dtype, value.device)

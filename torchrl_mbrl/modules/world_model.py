@@ -1,7 +1,8 @@
 """Ensemble dynamics models with named particle-propagation modes (PETS), as TensorDictModules."""
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+from collections.abc import Iterator, Sequence
 from typing import Literal, get_args
 
 import torch
@@ -58,7 +59,8 @@ class EnsembleWorldModel(TensorDictModuleBase):
         whiten_targets: predict whitened deltas (and rewards); False: raw ones.
         observation_key / action_key: the entries read.
         next_observation_key / reward_key: the entries written (the reward with ``learn_reward`` only).
-        member_key: the entry holding each row's member for ``"fixed_model"`` (read if present).
+        member_key: the entry holding each row's member for ``"fixed_model"``: optional (``optional_in_keys``,
+            read if present, else :meth:`assign_members`).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -68,6 +70,9 @@ class EnsembleWorldModel(TensorDictModuleBase):
         >>> model(td)["next", "observation"].shape
         torch.Size([100, 20, 17])
     """
+
+    #: the keywords of ``predict`` (the :class:`~torchrl_mbrl.envs.model_protocol.DynamicsModel` contract)
+    predict_keywords = frozenset({"members", "generator", "return_reward"})
 
     def __init__(
         self,
@@ -113,8 +118,8 @@ class EnsembleWorldModel(TensorDictModuleBase):
         self.propagation = propagation
         self.sample_aleatoric = sample_aleatoric
         self.member_key = member_key
-        # the member entry is optional: read for "fixed_model" when present, else assigned
-        self.in_keys = [observation_key, action_key, member_key]
+        self.in_keys = [observation_key, action_key]  # what a call requires
+        self.optional_in_keys = [member_key]  # read for "fixed_model" when present, else assigned
         self.out_keys = [next_observation_key] + ([reward_key] if self.learns_reward else [])
 
     # ---- configuration ------------------------------------------------------------------------------------
@@ -135,6 +140,25 @@ class EnsembleWorldModel(TensorDictModuleBase):
         if mode not in PROPAGATIONS:
             raise ValueError(f"unknown propagation {mode!r}; valid: {', '.join(PROPAGATIONS)}")
         self._propagation = mode
+
+    @contextlib.contextmanager
+    def propagating(self, mode: Propagation) -> Iterator[None]:
+        """Predict with propagation ``mode`` inside the block, and with the current one again after it (a rollout
+        source that chooses each row's member itself runs its batch under ``"fixed_model"``).
+
+        Examples:
+            >>> model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(8,))
+            >>> with model.propagating("fixed_model"):
+            ...     inside = model.propagation
+            >>> inside, model.propagation
+            ('fixed_model', 'expectation')
+        """
+        saved = self.propagation
+        self.propagation = mode
+        try:
+            yield
+        finally:
+            self.propagation = saved
 
     def set_elites(self, members: Sequence[int] | torch.Tensor) -> None:
         """Restrict predictions to ``members`` (indices into the ensemble)."""
@@ -300,8 +324,8 @@ class EnsembleWorldModel(TensorDictModuleBase):
         return next_mean, std.reshape(*lead, self.observation_dim).to(observation.dtype)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        obs_key, act_key, member_key = self.in_keys
-        members = tensordict.get(member_key, None) if self.propagation == "fixed_model" else None
+        obs_key, act_key = self.in_keys
+        members = tensordict.get(self.optional_in_keys[0], None) if self.propagation == "fixed_model" else None
         obs, act = tensordict.get(obs_key), tensordict.get(act_key)
         if self.learns_reward:
             next_obs, reward = self.predict(obs, act, members=members, return_reward=True)

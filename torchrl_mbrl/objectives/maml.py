@@ -50,7 +50,8 @@ class MAMLTRPOLoss(LossModule):
         max_kl / damping / cg_iters / max_backtracks / backtrack_ratio / kl_tolerance: the outer step
             (the original: 0.01, 1e-5, 10, 15, 0.8, 1).
         first_order: drop the second-order term (the gradient of the inner gradient).
-        observation_key / action_key / advantage_key: the batch entries read.
+
+    The entries read are the loss's keys (``set_keys``; see ``_AcceptedKeys``).
 
     Examples:
         >>> from torchrl_mbrl.modules import gaussian_actor
@@ -65,9 +66,12 @@ class MAMLTRPOLoss(LossModule):
 
     @dataclass
     class _AcceptedKeys:
-        """Entries read: ``observation``, ``action``, ``advantage``; and, in post-update batches, the
-        collecting policy's ``loc`` and ``scale``."""
+        """Entries read: ``pre`` and ``post``, the pre- and post-update batches :meth:`forward` reads; in each,
+        ``observation``, ``action``, ``advantage``; and, in post-update batches, the collecting policy's ``loc``
+        and ``scale``."""
 
+        pre: NestedKey = "pre"
+        post: NestedKey = "post"
         observation: NestedKey = "observation"
         action: NestedKey = "action"
         advantage: NestedKey = "advantage"
@@ -185,9 +189,9 @@ class MAMLTRPOLoss(LossModule):
         return TensorDict(stats, batch_size=[])
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        """``tensordict`` holds ``"pre"`` and ``"post"`` ``[K, ...]`` batches; the detached negative outer
+        """``tensordict`` holds the ``pre`` and ``post`` ``[K, ...]`` batches; the detached negative outer
         surrogate and KL at the current meta-parameters."""
-        surrogate, kl = self._outer(tensordict.get("pre"), tensordict.get("post"))
+        surrogate, kl = self._outer(tensordict.get(self.tensor_keys.pre), tensordict.get(self.tensor_keys.post))
         with torch.enable_grad():
             value, divergence = surrogate(), kl()
         return TensorDict({"loss_objective": -value.detach(), "kl": divergence.detach()}, batch_size=[])

@@ -75,6 +75,7 @@ class PILCOLoss(LossModule):
         >>> from torchrl_mbrl.envs import RewardFunction
         >>> from torchrl_mbrl.modules import SparseGPWorldModel
         >>> from torchrl_mbrl.suite import env_spec
+        >>> _ = torch.manual_seed(0)  # the data, the inducing inputs and the controller's centres
         >>> data = TensorDict(observation=torch.randn(40, 2), action=torch.rand(40, 1) * 2 - 1, batch_size=[40])
         >>> data["next", "observation"] = data["observation"] + 0.1 * data["action"]
         >>> model = SparseGPWorldModel(2, 1, num_inducing=10)

@@ -69,7 +69,8 @@ class SVG1Loss(LossModule):
     @dataclass
     class _AcceptedKeys:
         """Entries read from each replayed transition: the start observation, the action taken, the behaviour
-        policy's log-probability of it and its ``loc`` / ``scale``, and what the env returned."""
+        policy's log-probability of it and its ``loc`` / ``scale``, and what the env returned; ``value`` is the
+        entry the value network writes."""
 
         observation: NestedKey = "observation"
         action: NestedKey = "action"
@@ -115,7 +116,8 @@ class SVG1Loss(LossModule):
 
     def _value(self, observation: torch.Tensor, params: TensorDictBase) -> torch.Tensor:
         """``V(observation)`` with ``params`` swapped in (``value_network_params``, their detached view, or the target's)."""
-        td = TensorDict({self.tensor_keys.observation: observation}, batch_size=observation.shape[:-1])
+        # the value network reads its own in-key: the loss's observation key names the batch's entry only
+        td = TensorDict({self.value_network.in_keys[0]: observation}, batch_size=observation.shape[:-1])
         with params.to_module(self.value_network):
             return self.value_network(td).get(self.tensor_keys.value)
 

@@ -1,7 +1,8 @@
-"""Planners: sampling optimisers and the MPC module that turns them into policies; iLQG and its LQR blocks; GPS's
-KL-constrained LQR (the C-step)."""
+"""Planners: the planner contract (:class:`PlannerBase`), sampling optimisers and the MPC module that turns them into
+policies; iLQG and its LQR blocks; GPS's KL-constrained LQR (the C-step)."""
 from __future__ import annotations
 
+from torchrl_mbrl.planners.base import PlannerBase
 from torchrl_mbrl.planners.ilqr import ILQRPlanner
 from torchrl_mbrl.planners.kl_lqr import (
     CStepResult, QuadraticCost, adjust_step_multiplier, expected_cost, forward_marginals, kl_constrained_lqr, kl_lqr_backward,
@@ -18,6 +19,7 @@ __all__ = [
     "ILQRPlanner",
     "LQRSolution",
     "MPCPlanner",
+    "PlannerBase",
     "QuadraticCost",
     "RandomShootingOptimizer",
     "adjust_step_multiplier",

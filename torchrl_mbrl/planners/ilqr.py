@@ -17,13 +17,11 @@ from collections import defaultdict
 from typing import Callable
 
 import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from torchrl_mbrl.envs.derivatives import linearization_method, linearize, model_dtype, quadratize_reward
+from torchrl_mbrl.planners.base import PlannerBase
 from torchrl_mbrl.planners.lqr import DampingSchedule, closed_loop_rollout, line_search, lqr_backward
-from torchrl_mbrl.planners.mpc import _same_device, act_first_step, generator_on
 
 __all__ = ["ILQRPlanner"]
 
@@ -32,9 +30,9 @@ log = logging.getLogger(__name__)
 PHASES = ("linearize", "quadratize", "backward", "forward")
 
 
-class ILQRPlanner(TensorDictModuleBase):
+class ILQRPlanner(PlannerBase):
     """Plan with iLQG on ``model`` and ``reward``; reads the observation, writes the action (the contract of
-    :class:`~torchrl_mbrl.planners.MPCPlanner`).
+    :class:`~torchrl_mbrl.planners.PlannerBase`).
 
     The cost is ``-reward(o_t, a_t)`` per step plus the terminal cost ``-reward(o_H, 0)``; candidate actions
     are not clipped while planning (the model clips what its simulator clips), the reward is expanded at the
@@ -106,7 +104,6 @@ class ILQRPlanner(TensorDictModuleBase):
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
     ):
-        super().__init__()
         for name, value, low in (("horizon", horizon, 1), ("iterations", iterations, 0), ("num_trajectories", num_trajectories, 1),
                                  ("max_backtracks", max_backtracks, 1), ("steps_per_pass", steps_per_pass, 1)):
             if value < low:
@@ -116,24 +113,18 @@ class ILQRPlanner(TensorDictModuleBase):
                              f"{backtrack_decay}, {accept_ratio}, {fd_eps}, {initial_multiplier}")
         if backward_budget is not None and backward_budget < 1:
             raise ValueError(f"backward_budget must be >= 1 or None, got {backward_budget}")
+        linearization = linearization_method(model, linearization)  # fails early on an impossible choice
+        dtype = dtype or model_dtype(model)
+        super().__init__(action_spec, dtype=dtype, seed=seed, observation_key=observation_key,
+                         action_key=action_key, is_init_key=is_init_key)
+        self.dtype = dtype
         self.model, self.reward = model, reward
-        self.linearization = linearization_method(model, linearization)  # fails early on an impossible choice
-        spec = action_spec[list(action_spec.keys())[0]] if hasattr(action_spec, "keys") else action_spec
-        if not hasattr(spec, "space") or not hasattr(spec.space, "low"):
-            raise ValueError(f"the planner draws candidates within the action bounds: need a Bounded spec, got {type(spec).__name__}")
-        self.dtype = dtype or model_dtype(model)
-        self.register_buffer("low", spec.space.low.clone().to(self.dtype))
-        self.register_buffer("high", spec.space.high.clone().to(self.dtype))
-        self.action_dim = self.low.shape[-1]
+        self.linearization = linearization
         self.horizon, self.iterations, self.num_trajectories = horizon, iterations, num_trajectories
         self.max_backtracks, self.backtrack_decay, self.accept_ratio = max_backtracks, backtrack_decay, accept_ratio
         self.damping = damping or DampingSchedule()
         self.initial_multiplier, self.backward_budget = initial_multiplier, backward_budget
         self.fd_eps, self.steps_per_pass = fd_eps, steps_per_pass
-        self.generator = None
-        if seed is not None:
-            self.generator = torch.Generator(device=self.low.device)
-            self.generator.manual_seed(seed)
         self._actions: torch.Tensor | None = None  # (B, N, H, A) candidates, kept between env steps
         self._mu: torch.Tensor | None = None  # (B, N) damping and its multiplier
         self._multiplier: torch.Tensor | None = None
@@ -142,23 +133,12 @@ class ILQRPlanner(TensorDictModuleBase):
         self.attempted_steps = 0
         self.nonfinite_candidates = 0  # planned candidates whose cost was NaN or inf, of evaluated_candidates
         self.evaluated_candidates = 0
-        self.in_keys = [observation_key, is_init_key]
-        self.out_keys = [action_key]
 
     # ---- state ------------------------------------------------------------------------------------------
-    def get_extra_state(self) -> dict:
-        return {
-            "generator": None if self.generator is None else self.generator.get_state(),
-            "device": None if self.generator is None else str(self.generator.device),
-            "actions": self._actions, "mu": self._mu, "multiplier": self._multiplier,
-        }
+    def plan_state(self) -> dict:
+        return {"actions": self._actions, "mu": self._mu, "multiplier": self._multiplier}
 
-    def set_extra_state(self, state: dict) -> None:
-        if state["generator"] is not None:  # a seeded checkpoint makes the planner seeded
-            saved = torch.device(state["device"])
-            if self.generator is None or not _same_device(self.generator.device, saved):
-                self.generator = torch.Generator(device=saved)
-            self.generator.set_state(state["generator"])
+    def load_plan_state(self, state: dict) -> None:
         self._actions, self._mu, self._multiplier = state["actions"], state["mu"], state["multiplier"]
 
     def reset(self) -> None:
@@ -173,8 +153,8 @@ class ILQRPlanner(TensorDictModuleBase):
         return out
 
     def _draw(self, shape: tuple[int, ...], device) -> torch.Tensor:
-        self.generator = generator_on(self.generator, device)
-        noise = torch.rand(*shape, self.horizon, self.action_dim, generator=self.generator, device=device, dtype=self.dtype)
+        noise = torch.rand(*shape, self.horizon, self.action_dim, generator=self.generator_on(device), device=device,
+                           dtype=self.dtype)
         return self.low + (self.high - self.low) * noise
 
     def _candidates(self, batch: int, new_episode: torch.Tensor | None, device) -> torch.Tensor:
@@ -297,6 +277,3 @@ class ILQRPlanner(TensorDictModuleBase):
         self._actions = u.reshape(batch, n, h, a)
         best = self._best(cost.reshape(batch, n, h + 1))
         return self._actions[torch.arange(batch, device=device), best].reshape(*lead, h, a)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        return act_first_step(self, tensordict)

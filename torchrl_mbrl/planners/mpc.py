@@ -4,31 +4,16 @@ from __future__ import annotations
 import warnings
 
 import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from torchrl_mbrl.envs.imagined import ImaginedEnv
+from torchrl_mbrl.planners.base import PlannerBase
 from torchrl_mbrl.planners.optimizers import CEMOptimizer, RandomShootingOptimizer
 
 __all__ = ["MPCPlanner"]
 
 
-def _same_device(a: torch.device, b: torch.device) -> bool:
-    return a.type == b.type and (a.index or 0) == (b.index or 0)  # "cuda" is "cuda:0"
-
-
-def generator_on(generator: torch.Generator | None, device: torch.device | str) -> torch.Generator | None:
-    """A planner's generator on ``device``: itself, or a new one there re-seeded from its own stream (so still
-    reproducible) when the planner plans on another device than it was built for."""
-    if generator is not None and not _same_device(generator.device, torch.device(device)):
-        seed = int(torch.randint(2**62, (), generator=generator, device=generator.device))
-        generator = torch.Generator(device=device)
-        generator.manual_seed(seed)
-    return generator
-
-
-class MPCPlanner(TensorDictModuleBase):
+class MPCPlanner(PlannerBase):
     """Plan ``horizon`` steps on an :class:`~torchrl_mbrl.envs.ImaginedEnv` and act with the first action.
 
     The objective of a candidate sequence is its imagined return (the env's reward and termination
@@ -56,8 +41,7 @@ class MPCPlanner(TensorDictModuleBase):
         warm_start: shift-and-reuse the previous solution (CEM).
         seed: seeds the planner's generator (``None``: the global RNG).
         observation_key / action_key: the entries read and written.
-        is_init_key: the (optional) entry flagging the rows that start an episode; declared in ``in_keys``, so
-            a TorchRL ``Collector`` over an env without ``InitTracker`` warns about it (harmless).
+        is_init_key: the optional entry flagging the rows that start an episode (in ``optional_in_keys``).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -81,45 +65,23 @@ class MPCPlanner(TensorDictModuleBase):
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
     ):
-        super().__init__()
         if horizon < 1 or num_particles < 1:
             raise ValueError(f"need horizon >= 1 and num_particles >= 1, got {horizon} and {num_particles}")
+        super().__init__(env.action_spec, seed=seed, observation_key=observation_key, action_key=action_key,
+                         is_init_key=is_init_key)
         self.env = env
         self.optimizer = optimizer
         self.horizon, self.num_particles = horizon, num_particles
         self.warm_start = warm_start
-        spec = env.action_spec[env.action_keys[0]] if hasattr(env.action_spec, "keys") else env.action_spec
-        if not hasattr(spec, "space") or not hasattr(spec.space, "low"):
-            raise ValueError(f"the planner samples within the action bounds: the env's action spec must be Bounded, got {type(spec).__name__}")
-        self.register_buffer("low", spec.space.low.clone().float())
-        self.register_buffer("high", spec.space.high.clone().float())
-        self.action_dim = self.low.shape[-1]
-        self.generator = None
-        if seed is not None:
-            self.generator = torch.Generator(device=self.low.device)
-            self.generator.manual_seed(seed)
         self._previous: torch.Tensor | None = None
         self.nonfinite_returns = 0  # candidate returns that were NaN or inf, of evaluated_returns
         self.evaluated_returns = 0
-        self.in_keys = [observation_key, is_init_key]  # is_init is optional
-        self.out_keys = [action_key]
 
-    def get_extra_state(self) -> dict:  # the sampling stream and warm start travel with state_dict()
-        if self.generator is None:
-            return {"generator": None, "previous": self._previous}
-        return {"generator": self.generator.get_state(), "device": str(self.generator.device), "previous": self._previous}
+    def plan_state(self) -> dict:
+        return {"previous": self._previous}
 
-    def set_extra_state(self, state: dict) -> None:
-        if state["generator"] is not None and self.generator is not None:
-            saved = torch.device(state.get("device", "cpu"))
-            if not _same_device(self.generator.device, saved):  # generator states are device-specific
-                self.generator = torch.Generator(device=saved)
-            self.generator.set_state(state["generator"])
+    def load_plan_state(self, state: dict) -> None:
         self._previous = state["previous"]
-
-    def _generator_on(self, device: torch.device) -> torch.Generator | None:
-        self.generator = generator_on(self.generator, device)
-        return self.generator
 
     def reset(self) -> None:
         """Forget the warm start (a new episode)."""
@@ -130,8 +92,7 @@ class MPCPlanner(TensorDictModuleBase):
         """The model's weights of distinct particles (its documented contract), or None: evaluate all."""
         if self.num_particles == 1:
             return None
-        distinct = getattr(self.env.world_model, "distinct_particles", None)
-        return distinct(self.num_particles) if distinct is not None else None
+        return self.env.distinct_particles(self.num_particles)
 
     def _returns(self, observation: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
         """``(*B, D)``, ``(*B, N, H, A) -> (*B, N)`` mean imagined return over particles (the last batch
@@ -142,7 +103,7 @@ class MPCPlanner(TensorDictModuleBase):
         lead = observation.shape[:-1]
         obs = observation[..., None, None, :].expand(*lead, n, particles, observation.shape[-1])
         actions = candidates.unsqueeze(-3).expand(*lead, n, particles, *candidates.shape[-2:])
-        returns = self.env.imagine(obs, actions, generator=self._generator_on(observation.device))  # (*B, N, P)
+        returns = self.env.imagine(obs, actions, generator=self.generator_on(observation.device))  # (*B, N, P)
         returns = returns.mean(-1) if weights is None else (returns * weights.to(returns)).sum(-1)
         self._count_nonfinite(returns)
         return returns
@@ -175,24 +136,8 @@ class MPCPlanner(TensorDictModuleBase):
                 init = torch.where(fresh, centre.expand_as(init), init)
         solution = self.optimizer.optimize(
             lambda candidates: self._returns(observation, candidates), tuple(batch), self.horizon,
-            self.action_dim, self.low, self.high, init_mean=init, generator=self._generator_on(observation.device),
+            self.action_dim, self.low, self.high, init_mean=init, generator=self.generator_on(observation.device),
             device=observation.device,
         )
         self._previous = solution if self.warm_start else None
         return solution
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        return act_first_step(self, tensordict)
-
-
-def act_first_step(planner, tensordict: TensorDictBase) -> TensorDictBase:
-    """The MPC contract shared by the planners: plan from ``in_keys`` (observation, optional ``is_init``),
-    write the plan's first action, clipped to ``planner.low`` / ``planner.high``, in the observation's dtype."""
-    observation_key, is_init_key = planner.in_keys
-    observation = tensordict.get(observation_key)
-    is_init = tensordict.get(is_init_key, None)
-    new_episode = None if is_init is None else is_init.reshape(observation.shape[:-1])
-    action = planner.plan(observation, new_episode=new_episode)[..., 0, :]
-    action = torch.maximum(torch.minimum(action, planner.high), planner.low)
-    tensordict.set(planner.out_keys[0], action.to(observation.dtype))
-    return tensordict

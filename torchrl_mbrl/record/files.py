@@ -6,6 +6,8 @@
 - :func:`save_checkpoint` / :func:`load_checkpoint`: ``checkpoint.pt`` written atomically (write, fsync, rename),
   the one before it kept as ``checkpoint.prev.pt``, and both listed with their SHA-256 in ``checkpoint.json``; a
   file whose digest is not listed (a bit flip, a truncation, a foreign file) is refused, not loaded.
+- :class:`SignalGuard`: SIGTERM and Ctrl-C stop a run with an exception it records, and wait while a checkpoint is
+  being written, so that they never leave its files half-written.
 """
 from __future__ import annotations
 
@@ -14,13 +16,16 @@ import hashlib
 import json
 import logging
 import os
+import signal
+import threading
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import torch
 
-__all__ = ["DamagedCheckpointError", "RunDirBusyError", "RunDirLock", "RunSetupError", "load_checkpoint",
-           "save_checkpoint"]
+__all__ = ["DamagedCheckpointError", "RunDirBusyError", "RunDirLock", "RunInterrupted", "RunSetupError", "SignalGuard",
+           "load_checkpoint", "save_checkpoint"]
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +48,61 @@ class DamagedCheckpointError(RunSetupError):
 # Locks this process holds, by folder: a second Run on the same folder in one process (a test, a notebook
 # re-running a cell) takes the lock over instead of deadlocking against itself.
 _HELD: dict[str, RunDirLock] = {}
+
+
+class RunInterrupted(SystemExit):
+    """SIGTERM inside a run: the run is recorded ``"interrupted"`` and the process exits with 128 + the signal."""
+
+    def __init__(self, signum: int):
+        super().__init__(128 + signum)
+        self.signum = signum
+
+
+class SignalGuard:
+    """While installed (from the main thread, where signal handlers live), SIGTERM raises :class:`RunInterrupted`
+    and Ctrl-C ``KeyboardInterrupt`` (where Ctrl-C is not ignored); one that comes inside :meth:`writing` waits
+    for :meth:`raise_deferred`, once the files are consistent."""
+
+    def __init__(self):
+        self._previous: dict[int, Any] = {}  # the handlers it replaced, while installed
+        self._deferred: int | None = None
+        self._writing = False
+
+    def install(self) -> None:
+        if threading.current_thread() is threading.main_thread():
+            self._previous[signal.SIGTERM] = signal.signal(signal.SIGTERM, self.handle)
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+                self._previous[signal.SIGINT] = signal.signal(signal.SIGINT, self.handle)
+
+    def uninstall(self) -> None:
+        for signum, previous in self._previous.items():  # None: a handler set outside Python
+            signal.signal(signum, signal.SIG_DFL if previous is None else previous)
+        self._previous = {}
+
+    def handle(self, signum: int, frame) -> None:
+        if self._writing:
+            self._deferred = signum
+            return
+        _raise_for(signum)
+
+    @contextmanager
+    def writing(self) -> Iterator[None]:
+        """A signal inside the block is deferred."""
+        self._writing = True
+        try:
+            yield
+        finally:
+            self._writing = False
+
+    def raise_deferred(self) -> None:
+        if self._deferred is not None:
+            _raise_for(self._deferred)
+
+
+def _raise_for(signum: int) -> None:
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
+    raise RunInterrupted(signum)
 
 
 class RunDirLock:

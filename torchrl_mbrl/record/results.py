@@ -70,6 +70,8 @@ class RunResults:
     ``phase_seconds`` splits ``wall_clock_s`` by phase of the recipe's loop (``Run.timed``; the names in
     :data:`~torchrl_mbrl.record.timing.PHASES`, plus any a recipe adds), each second counted once; what no phase
     claims (setup, bookkeeping, checkpoints) is the rest. Results written before it existed load with ``{}``.
+    ``subphase_seconds`` holds the finer splits a recipe times inside a phase (``"policy_update/imagination"``):
+    those seconds are already in their phase's total, so they are never summed with ``phase_seconds``.
 
     Examples:
         >>> r = RunResults("sac", "Pendulum", 0, total_steps=600, env_steps=600,
@@ -93,6 +95,7 @@ class RunResults:
     metric_stream: str = "train"
     wall_clock_s: float = 0.0
     phase_seconds: dict[str, float] = field(default_factory=dict)
+    subphase_seconds: dict[str, float] = field(default_factory=dict)
     status: str = "running"
     error: str | None = None
     versions: dict = field(default_factory=dict)

@@ -15,6 +15,7 @@ from torchrl.data import ReplayBuffer
 
 from torchrl_mbrl.modules.world_model import EnsembleWorldModel
 from torchrl_mbrl.objectives.dynamics import DynamicsLoss
+from torchrl_mbrl.progress import report
 
 __all__ = ["DynamicsTrainer", "FitResult", "drop_nonfinite", "nonfinite_rows"]
 
@@ -297,6 +298,7 @@ class DynamicsTrainer:
             self.total_epochs += 1
             result.train_loss.append(float(total) / batches)
             self._log("model/train_loss", result.train_loss[-1])
+            report("model_fit", epoch=result.epochs, loss=result.train_loss[-1])  # a run's progress bar shows it
             if not math.isfinite(result.train_loss[-1]):
                 model.load_state_dict(last_good["model"])
                 self.optimizer.load_state_dict(last_good["optimizer"])

@@ -14,12 +14,15 @@ A recipe's YAML holds the values (the original code's protocol, with comments); 
     cfg = check_config(hydra_cfg, SACSettings, name="sac")   # a SACSettings, or ConfigError listing every bad key
 
 Fields carry no defaults: the values come from the YAML and the command line, never from the schema.
+A key some settings do not use is ``required`` only where it is used (``setting(required=uses_cem)``, a function
+of the settings giving the reason or None), and :func:`options` hands a constructor the keys it takes.
 """
 from __future__ import annotations
 
 import contextlib
 import contextvars
 import dataclasses
+import inspect
 import math
 import sys
 import types
@@ -30,12 +33,10 @@ from typing import Any, TypeVar, Union, get_args, get_origin, get_type_hints
 import torch
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-from torchrl_mbrl.modules.activations import ACTIVATIONS
-from torchrl_mbrl.record.files import RunSetupError
-from torchrl_mbrl.record.run import LOGGERS, METRIC_STREAMS
+from torchrl_mbrl.record import LOGGERS, RunSetupError
 
-__all__ = ["ConfigError", "DynaSettings", "EnsembleDynaSettings", "OffPolicySettings", "OnPolicySettings", "ReplaySettings",
-           "RunSettings", "check_config", "exit_on_config_error", "host_checks", "host_checks_enabled", "setting"]
+__all__ = ["ConfigError", "Rule", "RunSettings", "check_config", "describe_devices", "describe_rule",
+           "exit_on_config_error", "host_checks", "host_checks_enabled", "options", "rule_of", "setting"]
 
 S = TypeVar("S", bound="RunSettings")
 
@@ -52,7 +53,9 @@ class ConfigError(ValueError):
 @dataclass(frozen=True)
 class Rule:
     """What a key's value may be beyond its type: bounds (numbers, or every number of a list), a set of
-    choices, or a predicate with the words that describe it. ``required=False``: the key may be absent (None)."""
+    choices, or a predicate with the words that describe it. ``required=False``: the key may be absent (None);
+    a function of the settings: absent only where it returns None, else it returns why the key is needed
+    (the settings that use it). ``option``: the value a constructor gets for it (:func:`options`)."""
 
     ge: float | None = None
     gt: float | None = None
@@ -61,7 +64,8 @@ class Rule:
     choices: tuple | None = None
     valid: Callable[[Any], bool] | None = None
     valid_text: str = ""
-    required: bool = True
+    required: bool | Callable[[Any], str | None] = True
+    option: Callable[[Any], Any] | None = None
 
     def accepts(self, value: Any) -> bool:
         if isinstance(value, float) and not math.isfinite(value):
@@ -91,10 +95,29 @@ class Rule:
 
 def setting(*, ge: float | None = None, gt: float | None = None, le: float | None = None, lt: float | None = None,
             choices: Sequence | None = None, valid: Callable[[Any], bool] | None = None, valid_text: str = "",
-            required: bool = True) -> Any:
+            required: bool | Callable[[Any], str | None] = True, option: Callable[[Any], Any] | None = None) -> Any:
     """A schema field: its annotation is the type, these its range, choices or predicate (see :class:`Rule`)."""
-    rule = Rule(ge, gt, le, lt, tuple(choices) if choices is not None else None, valid, valid_text, required)
+    rule = Rule(ge, gt, le, lt, tuple(choices) if choices is not None else None, valid, valid_text, required, option)
     return dataclasses.field(metadata={"rule": rule})
+
+
+def rule_of(field: dataclasses.Field) -> Rule:
+    """A schema field's :class:`Rule` (any value of its type for a field declared without :func:`setting`)."""
+    return field.metadata.get("rule", Rule())
+
+
+def options(settings: RunSettings, constructor: Callable, **given: Any) -> dict[str, Any]:
+    """The keyword-only arguments of ``constructor`` that ``settings`` has a key for, with their values (through
+    each key's ``option``, e.g. None as no limit), and ``given`` on top: one place names a constructor's keys, its
+    signature (its positional arguments, the networks, are never settings).
+    ``TRPOLoss(actor, critic, **options(cfg, TRPOLoss))``."""
+    accepted = {name for name, p in inspect.signature(constructor).parameters.items() if p.kind is p.KEYWORD_ONLY}
+    values = {}
+    for field in dataclasses.fields(settings):
+        if field.name in accepted and field.name not in given:
+            value, convert = getattr(settings, field.name), rule_of(field).option
+            values[field.name] = convert(value) if convert is not None else value
+    return {**values, **given}
 
 
 _HOST_CHECKS = contextvars.ContextVar("host_checks", default=True)
@@ -164,130 +187,15 @@ class RunSettings:
         return iter(())
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-
-@dataclass
-class ReplaySettings(RunSettings):
-    """The keys of the replay-buffer learners (SAC, TD3, SVG): networks, replay, warm-up, updates per env step and
-    a deterministic evaluation."""
-
-    hidden_sizes: list[int] = setting(ge=1)
-    activation: str = setting(choices=ACTIVATIONS)
-    gamma: float = setting(ge=0, le=1)
-    tau: float = setting(gt=0, le=1)
-    lr: float = setting(gt=0)
-    batch_size: int = setting(ge=1)
-    buffer_size: int = setting(ge=1)
-    warmup_steps: int = setting(ge=0)
-    frames_per_batch: int = setting(ge=1)
-    utd_ratio: float = setting(gt=0)
-    eval_every: int = setting(ge=0)
-    eval_steps: int = setting(ge=1)
-    metric_stream: str = setting(choices=METRIC_STREAMS)
-
-    def relations(self) -> Iterator[str]:
-        yield from super().relations()
-        if self.warmup_steps >= self.total_steps:
-            yield (f"warmup_steps={self.warmup_steps}: below total_steps={self.total_steps}, or no update ever "
-                   "happens")
-        if self.batch_size > self.buffer_size:
-            yield f"batch_size={self.batch_size}: at most buffer_size={self.buffer_size}"
-        if self.eval_every % self.frames_per_batch:
-            yield f"eval_every={self.eval_every}: a multiple of frames_per_batch={self.frames_per_batch} (0: never)"
-        if self.metric_stream == "eval" and not self.eval_every:
-            yield "metric_stream=eval: needs evaluation episodes (eval_every > 0)"
-
-
-@dataclass
-class OffPolicySettings(ReplaySettings):
-    """The keys SAC and TD3 share: the replay learners' (:class:`ReplaySettings`) and the uniform random steps they
-    may start with."""
-
-    init_random_steps: int = setting(ge=0)
-
-    def relations(self) -> Iterator[str]:
-        yield from super().relations()
-        if self.init_random_steps >= self.total_steps:
-            yield (f"init_random_steps={self.init_random_steps}: below total_steps={self.total_steps}, or the policy "
-                   "never acts and no update happens")
-
-
-@dataclass
-class OnPolicySettings(RunSettings):
-    """The keys PPO and TRPO share: networks, MBBL's observation whitening and raw actions, GAE, the value fit."""
-
-    hidden_sizes: list[int] = setting(ge=1)
-    activation: str = setting(choices=ACTIVATIONS)
-    init_log_std: float = setting()
-    observation_norm: bool = setting()
-    clip_actions: bool = setting()
-    gamma: float = setting(ge=0, le=1)
-    gae_lambda: float = setting(ge=0, le=1)
-    bootstrap_truncated: bool = setting()
-    frames_per_batch: int = setting(ge=1)
-    entropy_coeff: float = setting(ge=0)
-    value_lr: float = setting(gt=0)
-    value_epochs: int = setting(ge=1)
-
-
-@dataclass
-class ClipPPOSettings(OnPolicySettings):
-    """The PPO update's keys (the PPO recipe, MB-MF's fine-tuning phase): :class:`~torchrl_mbrl.trainers.PPOTrainer`."""
-
-    clip_epsilon: float = setting(gt=0)
-    lr: float = setting(gt=0)
-    lr_decay_steps: int | None = setting(ge=1)
-    epochs: int = setting(ge=1)
-    num_minibatches: int = setting(ge=1)
-    max_grad_norm: float | None = setting(gt=0)
-
-    def ppo_options(self) -> dict[str, Any]:
-        """These settings as :class:`~torchrl_mbrl.trainers.PPOTrainer` keywords."""
-        keys = ("clip_epsilon", "entropy_coeff", "gamma", "gae_lambda", "lr", "lr_decay_steps", "value_lr", "epochs",
-                "value_epochs", "num_minibatches", "max_grad_norm", "bootstrap_truncated")
-        return {key: getattr(self, key) for key in keys}
-
-
-@dataclass
-class DynaSettings(RunSettings):
-    """The keys the Dyna recipes (ME-TRPO, SLBO, MB-MPO) share: the policy and the TRPO step.
-    ``kl_tolerance``: the line search accepts a KL up to ``kl_tolerance x max_kl`` (None: no KL check)."""
-
-    policy_hidden_sizes: list[int] = setting(ge=1)
-    policy_activation: str = setting(choices=ACTIVATIONS)
-    init_log_std: float = setting()
-    gamma: float = setting(ge=0, le=1)
-    gae_lambda: float = setting(ge=0, le=1)
-    max_kl: float = setting(gt=0)
-    damping: float = setting(ge=0)
-    cg_iters: int = setting(ge=1)
-    max_backtracks: int = setting(ge=1)
-    kl_tolerance: float | None = setting(ge=1)
-    compile_imagination: bool = setting()  # ImaginedCollector(compile=True): each imagined step one compiled graph
-
-    def trpo_options(self) -> dict[str, Any]:
-        """These settings as :class:`~torchrl_mbrl.objectives.TRPOLoss` keywords."""
-        return {"max_kl": self.max_kl, "damping": self.damping, "cg_iters": self.cg_iters,
-                "max_backtracks": self.max_backtracks,
-                "kl_tolerance": math.inf if self.kl_tolerance is None else self.kl_tolerance}
-
-
-@dataclass
-class EnsembleDynaSettings(DynaSettings):
-    """:class:`DynaSettings` plus the keys of an ensemble fitted on a replay buffer with early stopping
-    (ME-TRPO, MB-MPO)."""
-
-    buffer_size: int = setting(ge=1)
-    num_members: int = setting(ge=1)
-    hidden_sizes: list[int] = setting(ge=1)
-    activation: str = setting(choices=ACTIVATIONS)
-    model_lr: float = setting(gt=0)
-    model_batch_size: int = setting(ge=1)
-    model_epochs: int = setting(ge=1)
-    holdout_ratio: float = setting(ge=0, lt=1)
-    patience: int = setting(ge=1)
-    restore_best: bool = setting()
+        """The settings as plain data, as a run records them: a key these settings do not use (one required only
+        where it is used, and left unset here) is left out, so that a recipe gaining such a key does not make the
+        runs recorded before it look different."""
+        values = dataclasses.asdict(self)
+        for field in dataclasses.fields(self):
+            required = rule_of(field).required
+            if callable(required) and values[field.name] is None and required(self) is None:
+                del values[field.name]
+        return values
 
 
 _TYPE_WORDS = {int: "an integer", float: "a number", str: "a string", bool: "true or false", type(None): "null"}
@@ -309,6 +217,15 @@ def _expected(tp: Any, rule: Rule) -> str:
     if get_origin(tp) in (Union, types.UnionType):
         return " or ".join(_expected(arm, rule) if arm is not type(None) else "null" for arm in get_args(tp))
     return " ".join(filter(None, (_describe_type(tp), rule.describe())))
+
+
+def describe_rule(tp: Any, rule: Rule) -> str:
+    """What a key may be and whether it must be set, in words (``--help``): ``"an integer >= 1"``,
+    ``"an integer >= 1; needed with optimizer=cem"`` (a ``required`` function's docstring says where)."""
+    text = _expected(tp, rule)
+    if callable(rule.required):
+        return f"{text}; needed with {(rule.required.__doc__ or rule.required.__name__).strip()}"
+    return text if rule.required else f"{text}; optional"
 
 
 _INVALID = object()
@@ -354,7 +271,8 @@ def check_config(config: Mapping | DictConfig, schema: type[S], *, name: str) ->
 
     Raises:
         ConfigError: one message per bad key: a wrong type, a value out of range or not among the choices, a
-            key the schema does not have, a required key missing; then the schema's :meth:`relations`.
+            key the schema does not have, a required key missing (one required by a function of the settings:
+            once every key is valid on its own); then the schema's :meth:`relations`.
     """
     if isinstance(config, schema):
         return config
@@ -367,9 +285,9 @@ def check_config(config: Mapping | DictConfig, schema: type[S], *, name: str) ->
         if key not in fields:
             problems.append(f"{key}: not a setting of {name}; valid: {', '.join(fields)}")
     for key, field in fields.items():
-        rule: Rule = field.metadata.get("rule", Rule())
+        rule = rule_of(field)
         if key not in values:
-            if rule.required:
+            if rule.required is True:
                 problems.append(f"{key}: missing")
             typed[key] = None
             continue
@@ -379,7 +297,9 @@ def check_config(config: Mapping | DictConfig, schema: type[S], *, name: str) ->
         typed[key] = converted
     if not problems:
         instance = schema(**typed)
-        problems = list(instance.relations())
+        problems = [f"{key}: missing ({why})" for key, field in fields.items() if callable(rule_of(field).required)
+                    and typed[key] is None and (why := rule_of(field).required(instance))]
+        problems = problems or list(instance.relations())
         if not problems:
             return instance
     raise ConfigError(name, problems)

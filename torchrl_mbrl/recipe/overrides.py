@@ -1,4 +1,5 @@
-"""Recipe configs: per-environment defaults that sit between a recipe's config and its command line."""
+"""Per-environment defaults (a recipe folder's ``env_overrides.yaml``) that sit between a recipe's config and its
+command line."""
 from __future__ import annotations
 
 import os
