@@ -108,10 +108,8 @@ def test_the_member_recorded_is_the_member_that_predicted():
 
 
 def test_a_member_model_with_a_plain_propagation_attribute_predicts_with_the_drawn_members(monkeypatch):
-    """A user's member model may have a ``propagation`` attribute and no ``propagating`` context: the collector
-    sets the attribute for the batch and puts it back."""
+    """A member model's ``propagation`` attribute is set to ``"fixed_model"`` for the batch and put back."""
     model = _ensemble()
-    monkeypatch.delattr(EnsembleWorldModel, "propagating")
     seen = []
     predict = model.predict
 

@@ -252,13 +252,11 @@ class ImaginedCollector:
     # ---- members ------------------------------------------------------------------------------------------
     def _members_honoured(self):
         """While members are chosen here, the ensemble predicts with the given member of each row (its
-        ``propagating("fixed_model")``; a model without propagation modes always does)."""
+        ``propagation`` set to ``"fixed_model"`` for the batch; a model without propagation modes always does)."""
         model = self.env.world_model
         if self.member_mode == "model" or not isinstance(model, MemberModel):
             return contextlib.nullcontext()
-        if hasattr(model, "propagating"):
-            return model.propagating("fixed_model")
-        if hasattr(model, "propagation"):  # a member model with a plain propagation attribute
+        if hasattr(model, "propagation"):  # an ensemble's mode: the given member of each row, for the batch
             return _attribute_set_to(model, "propagation", "fixed_model")
         return contextlib.nullcontext()
 

@@ -51,8 +51,8 @@ class DynamicsModel(Protocol):
 class MemberModel(DynamicsModel, Protocol):
     """A model whose rows are predicted by members kept for a whole rollout. A rollout source that picks the
     members itself (:class:`~torchrl_mbrl.collectors.ImaginedCollector`) draws them from the model's ``elites``
-    and runs its batch under the model's ``propagating("fixed_model")`` where it has one (an ensemble's
-    propagation modes; see :meth:`~torchrl_mbrl.modules.EnsembleWorldModel.propagating`)."""
+    and runs its batch with the model's ``propagation`` set to ``"fixed_model"`` where it has one (an ensemble's
+    propagation modes), putting it back after."""
 
     def assign_members(self, batch_shape: Sequence[int], *, device: torch.device | str | None = None) -> torch.Tensor:
         ...

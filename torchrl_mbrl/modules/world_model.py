@@ -1,8 +1,7 @@
 """Ensemble dynamics models with named particle-propagation modes (PETS), as TensorDictModules."""
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from typing import Literal, get_args
 
 import torch
@@ -140,25 +139,6 @@ class EnsembleWorldModel(TensorDictModuleBase):
         if mode not in PROPAGATIONS:
             raise ValueError(f"unknown propagation {mode!r}; valid: {', '.join(PROPAGATIONS)}")
         self._propagation = mode
-
-    @contextlib.contextmanager
-    def propagating(self, mode: Propagation) -> Iterator[None]:
-        """Predict with propagation ``mode`` inside the block, and with the current one again after it (a rollout
-        source that chooses each row's member itself runs its batch under ``"fixed_model"``).
-
-        Examples:
-            >>> model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(8,))
-            >>> with model.propagating("fixed_model"):
-            ...     inside = model.propagation
-            >>> inside, model.propagation
-            ('fixed_model', 'expectation')
-        """
-        saved = self.propagation
-        self.propagation = mode
-        try:
-            yield
-        finally:
-            self.propagation = saved
 
     def set_elites(self, members: Sequence[int] | torch.Tensor) -> None:
         """Restrict predictions to ``members`` (indices into the ensemble)."""
