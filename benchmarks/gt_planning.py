@@ -1,6 +1,6 @@
 """GT-CEM planning on the true simulator: planning calls/s and simulator env-steps/s against raw mujoco.rollout.
 
-One call = MBBL's CEM (population 500, 50 elites, 5 iterations, horizon 30) on ImaginedEnv over
+One call = MBBL's CEM (population 500, 50 elites, 5 iterations, horizon 30) on ModelEnv over
 GroundTruthDynamics: population x horizon x iterations env-steps, each state rebuilt from its observation.
 The raw baselines roll the very action sequences the planner evaluated in one recorded call (contact-rich
 physics costs depend on the actions, so other actions would time other work), with the same thread count

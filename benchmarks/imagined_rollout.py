@@ -1,4 +1,4 @@
-"""Imagined rollouts: our ImaginedEnv (env.rollout and the imagine() fast path) against a plain torch loop.
+"""Imagined rollouts: our ModelEnv (env.rollout and the imagine() fast path) against a plain torch loop.
 
 All three run the same math in the same process: B start states x H steps of a K-member 4x200 swish
 ensemble at HalfCheetah sizes (17 + 6 -> 17), inputs whitened, the members' mean prediction
@@ -15,7 +15,7 @@ import torch
 from tensordict import TensorDict
 
 from timing import markdown_table, median_seconds
-from torchrl_mbrl.envs import ImaginedEnv
+from torchrl_mbrl.envs import ModelEnv
 from torchrl_mbrl.suite import imagined_env, make_env, reward_module
 from torchrl_mbrl.modules import EnsembleWorldModel
 
@@ -60,7 +60,7 @@ def main() -> None:
     model = model.to(device)
     env = imagined_env(model, "HalfCheetah", autocast=args.autocast)
     # the generic constructor with the reward as a TensorDictModule (what a user's own task would pass)
-    generic = ImaginedEnv(model, reward=reward_module("HalfCheetah"), env=make_env("HalfCheetah", device=device),
+    generic = ModelEnv(model, reward=reward_module("HalfCheetah"), env=make_env("HalfCheetah", device=device),
                           autocast=args.autocast)
     obs = torch.randn(args.batch, 17, device=device)
     actions = torch.rand(args.batch, args.horizon, 6, device=device) * 2 - 1
@@ -92,9 +92,9 @@ def main() -> None:
     )
     rows = [
         ["plain torch loop", f"{t_plain * 1e3:.1f}", "1.00"],
-        ["ImaginedEnv.imagine (fast path)", f"{t_fast * 1e3:.1f}", f"{t_fast / t_plain:.2f}"],
-        ["ImaginedEnv.imagine, reward as a TensorDictModule", f"{t_generic * 1e3:.1f}", f"{t_generic / t_plain:.2f}"],
-        ["ImaginedEnv.rollout (TorchRL)", f"{t_env * 1e3:.1f}", f"{t_env / t_plain:.2f}"],
+        ["ModelEnv.imagine (fast path)", f"{t_fast * 1e3:.1f}", f"{t_fast / t_plain:.2f}"],
+        ["ModelEnv.imagine, reward as a TensorDictModule", f"{t_generic * 1e3:.1f}", f"{t_generic / t_plain:.2f}"],
+        ["ModelEnv.rollout (TorchRL)", f"{t_env * 1e3:.1f}", f"{t_env / t_plain:.2f}"],
     ]
     print(markdown_table(["path", "ms per rollout", "x plain"], rows))
 

@@ -3,12 +3,15 @@
 Settings: 5-member probabilistic ensemble 4x200 swish (HalfCheetah 17 + 6 -> 17), population 500, 50
 elites, 5 iterations, horizon 30, 20 particles per candidate, TS-inf propagation with aleatoric sampling
 (PE-TS-inf, every particle evaluated). Rows in the same run:
-  * ours (MPCPlanner + CEMOptimizer on ImaginedEnv), fp32 and bf16 autocast;
+  * ours (MPCPlanner + CEMOptimizer on ModelEnv), fp32 and bf16 autocast;
   * a plain torch CEM loop doing the same math (hand-written batched matmuls), fp32 and bf16;
   * ours with TS-inf and no aleatoric sampling, where the 20 particles of a candidate repeat its 5
     members' predictions and the planner evaluates each distinct one once (same returns, 1/4 the rows);
-  * TorchRL's CEMPlanner on the same ImaginedEnv: it has no particles, so it runs 1 particle with the
-    ensemble mean, next to ours at the same 1-particle setting.
+  * TorchRL's CEMPlanner on the same ModelEnv: it has no particles, so it runs 1 particle with the
+    ensemble mean, next to ours at the same 1-particle setting;
+  * ours on the same model and reward behind a user-style ModelBasedEnvBase (no ``imagine``), which
+    MPCPlanner plans through ``env.step`` on the batch of candidates: the generic path against the fast
+    path, at the same 1-particle setting.
 bf16 rows run only where bfloat16 matmuls are native (CUDA, AVX512-BF16 or AMX CPUs); an AVX2 CPU emulates
 them about 30x slower than fp32, and the rows are skipped there.
 
@@ -22,6 +25,8 @@ import math
 
 import torch
 from tensordict import TensorDict
+from torchrl.data import Composite
+from torchrl.envs.model_based import ModelBasedEnvBase
 from torchrl.modules import CEMPlanner
 
 from timing import markdown_table, median_seconds
@@ -75,6 +80,27 @@ def plain_cem(model: EnsembleWorldModel, obs: torch.Tensor, population: int, eli
     return mean
 
 
+class StepOnlyEnv(ModelBasedEnvBase):
+    """The model env a TorchRL user would write around the same model and reward: ``_reset`` / ``_step`` over
+    tensors, no ``imagine``, so :class:`MPCPlanner` plans on it through ``env.step``."""
+
+    def __init__(self, imagined):
+        super().__init__(imagined.world_model, device=imagined.device)
+        self.imagined = imagined
+        self.observation_spec = Composite(observation=imagined.observation_spec["observation"].clone(), device=imagined.device)
+        self.action_spec = imagined.action_spec.clone()
+        self.reward_spec = imagined.reward_spec.clone()
+
+    def _reset(self, tensordict=None, **kwargs):
+        return TensorDict(observation=tensordict["observation"], batch_size=tensordict.batch_size, device=self.device)
+
+    def _step(self, tensordict):
+        obs, terminated = tensordict["observation"], tensordict.get("terminated", None)
+        next_obs, reward, terminated = self.imagined.step_tensors(obs, tensordict["action"], None, terminated)
+        return TensorDict(observation=next_obs, reward=reward, terminated=terminated, done=terminated.clone(),
+                          batch_size=tensordict.batch_size, device=self.device)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--population", type=int, default=500)
@@ -99,8 +125,9 @@ def main() -> None:
     td = TensorDict(observation=obs, batch_size=[])
     rows, timings = [], {}
 
-    def ours(particles, autocast):
-        planner = MPCPlanner(envs[autocast], cem, horizon=args.horizon, num_particles=particles, warm_start=False)
+    def ours(particles, autocast, planning_env=None):
+        planner = MPCPlanner(planning_env or envs[autocast], cem, horizon=args.horizon, num_particles=particles,
+                             warm_start=False)
         return lambda: planner(td.clone())
 
     with torch.no_grad():
@@ -117,6 +144,9 @@ def main() -> None:
             )
         model.propagation, model.sample_aleatoric = "expectation", False
         timings["ours, 1 particle, ensemble mean, fp32"] = median_seconds(ours(1, False), args.repeats)
+        timings["ours through env.step (a user's ModelBasedEnvBase), 1 particle, ensemble mean, fp32"] = median_seconds(
+            ours(1, False, StepOnlyEnv(env)), args.repeats
+        )
         torchrl_cem = CEMPlanner(
             env, planning_horizon=args.horizon, optim_steps=args.iterations, num_candidates=args.population,
             top_k=args.elites,

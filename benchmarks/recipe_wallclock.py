@@ -57,14 +57,15 @@ from unittest import mock
 import torch
 
 from timing import markdown_table
-from torchrl_mbrl.bench.config import Recipe, find_recipes
+from torchrl_mbrl.bench.config import Recipe, env_folder, find_recipes
 from torchrl_mbrl.bench.report import paper_results
 from torchrl_mbrl.modules.gp import SparseGPWorldModel
 from torchrl_mbrl.recipe import ConfigError
 from torchrl_mbrl.recipe.footprint import Plan
 from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.record.timing import PHASES
-from torchrl_mbrl.suite import ENV_NAMES
+import torchrl_mbrl.suite  # noqa: F401  (registers the suite's env names)
+from torchrl_mbrl.envs.tasks import task_problem
 from torchrl_mbrl.trainers import DynamicsTrainer
 
 DEFAULT_ENVS = ("Pendulum", "HalfCheetah")
@@ -375,8 +376,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         if algo not in recipes:
             parser.error(f"unknown algorithm {algo!r}; valid: {', '.join(known)}")
     for env in args.envs:
-        if env not in ENV_NAMES:
-            parser.error(f"unknown env {env!r}; valid: {', '.join(ENV_NAMES)}")
+        problem = task_problem(env)
+        if problem is not None:
+            parser.error(problem)
     budgets: dict[str, int] = {}
     for item in args.steps:
         algo, sep, count = item.rpartition("=")
@@ -416,7 +418,7 @@ def run_all(args: argparse.Namespace, runs_dir: Path) -> None:
             continue
         budget = args.budgets.get(algo, plan.budget)
         print(f"[{i}/{len(todo)}] {algo} on {env}: {budget:,} steps ...", file=sys.stderr, flush=True)
-        m = measure(recipe, algo, env, budget, runs_dir / algo / env, args.seed)
+        m = measure(recipe, algo, env, budget, runs_dir / algo / env_folder(env), args.seed)
         projection = None if m.error else project(plan, m, args.full_steps)
         print(f"[{i}/{len(todo)}] {algo} on {env}: " + (m.error or f"{m.results.wall_clock_s:.0f} s, projected "
               f"{_hours(projection.total)} h for {args.full_steps:,} steps"), file=sys.stderr, flush=True)

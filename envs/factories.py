@@ -1,6 +1,7 @@
 """The suite's one-liners: every generic block of ``torchrl_mbrl.envs``, built from an environment name."""
 from __future__ import annotations
 
+import functools
 import inspect
 
 import torch
@@ -10,23 +11,20 @@ from torchrl.data import Bounded, Unbounded
 from torchrl.envs import EnvBase
 
 from torchrl_mbrl.envs import (
-    DefinitionEnv,
-    GroundTruthDynamics,
-    ImaginedEnv,
-    RewardFunction,
-    TerminationFunction,
-    add_noise,
+    DefinitionEnv, GroundTruthDynamics, ModelEnv, RewardFunction, TerminationFunction, add_noise,
 )
+from torchrl_mbrl.envs.tasks import Task, _register_suite_tasks
 from torchrl_mbrl.envs.transforms import check_noise
 from torchrl_mbrl.seeding import spawn_seeds
 
-from .registry import env_spec
+from .registry import DEFINITIONS, env_spec
 
 __all__ = [
     "ground_truth_dynamics",
     "ground_truth_model",
     "imagined_env",
     "make_env",
+    "register_tasks",
     "reward_module",
     "termination_module",
 ]
@@ -130,8 +128,8 @@ def ground_truth_model(name: str, *, num_threads: int | None = None) -> TensorDi
     )
 
 
-def imagined_env(model: torch.nn.Module, name: str, *, reward: str = "analytic", **kwargs) -> ImaginedEnv:
-    """An :class:`~torchrl_mbrl.envs.ImaginedEnv` over ``model`` with environment ``name``'s reward,
+def imagined_env(model: torch.nn.Module, name: str, *, reward: str = "analytic", **kwargs) -> ModelEnv:
+    """An :class:`~torchrl_mbrl.envs.ModelEnv` over ``model`` with environment ``name``'s reward,
     termination and specs.
 
     Args:
@@ -139,7 +137,7 @@ def imagined_env(model: torch.nn.Module, name: str, *, reward: str = "analytic",
         name: one of :data:`ENV_NAMES`.
         reward: ``"analytic"`` (the suite's reward function) or ``"learned"`` (the model's reward head, as the
             recipes' ``reward=learned``).
-        **kwargs: the other options of :class:`~torchrl_mbrl.envs.ImaginedEnv` (``termination_handling``,
+        **kwargs: the other options of :class:`~torchrl_mbrl.envs.ModelEnv` (``termination_handling``,
             ``termination_penalty``, ``autocast``, ``start_observations``, ``seed``, ``device``, keys).
 
     Examples:
@@ -150,7 +148,7 @@ def imagined_env(model: torch.nn.Module, name: str, *, reward: str = "analytic",
     if reward not in ("analytic", "learned"):
         raise ValueError(f"unknown reward {reward!r}; valid: analytic, learned")
     d = env_spec(name)
-    return ImaginedEnv(  # the leaf specs are rebuilt on the imagined env's device
+    return ModelEnv(  # the leaf specs are rebuilt on the imagined env's device
         model,
         reward=None if reward == "learned" else RewardFunction(d),
         termination=TerminationFunction(d),  # all False where the env never terminates
@@ -158,3 +156,20 @@ def imagined_env(model: torch.nn.Module, name: str, *, reward: str = "analytic",
         action_spec=Bounded(-1.0, 1.0, (d.action_dim,), dtype=torch.float32),
         **kwargs,
     )
+
+
+def _build(name: str, *, seed, obs_noise, action_noise, noise_distribution, device, action_repeat, options) -> EnvBase:
+    return make_env(name, seed=seed, obs_noise=obs_noise, action_noise=action_noise,
+                    noise_distribution=noise_distribution, device=device, **options)
+
+
+def _task(name: str) -> Task:
+    definition = env_spec(name)
+    return Task(name=name, kind="suite", horizon=definition.horizon, early_termination=definition.early_termination,
+                reward=RewardFunction(definition), termination=TerminationFunction(definition), definition=definition,
+                simulator=True, builder=functools.partial(_build, name))
+
+
+def register_tasks() -> None:
+    """Make the suite's names env strings of :func:`~torchrl_mbrl.envs.get_task` (done when the suite is imported)."""
+    _register_suite_tasks(_task(d.name) for d in DEFINITIONS)

@@ -4,6 +4,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 from torchrl_mbrl.envs.definition import EnvDefinition
+from torchrl_mbrl.envs.tasks import get_task, task_problem
 
 from .classic import ACROBOT, CARTPOLE, MOUNTAIN_CAR, PENDULUM
 from .locomotion import (
@@ -71,10 +72,11 @@ def env_spec(name: str) -> EnvDefinition:
         raise ValueError(f"unknown environment {name!r}; valid names: {', '.join(ENV_NAMES)}") from None
 
 
-def episode_budget_problems(name: str, total_steps: int) -> Iterator[str]:
-    """A recipe setting's relation: the problem (one line) with a budget shorter than one episode of ``name``, in
-    which no episode would be recorded and the paper's metric would have nothing to average. Nothing for an -ET
-    env (its episodes may end sooner) or a name outside the suite (a dm_control task).
+def episode_budget_problems(name: str, total_steps: int, action_repeat: int = 1) -> Iterator[str]:
+    """A recipe setting's relation: the problem (one line) with a budget shorter than one episode of the env
+    ``name`` (any env string, :meth:`~torchrl_mbrl.envs.Task.budget_problem`), in which no episode would be recorded
+    and the paper's metric would have nothing to average. Nothing for an env whose episodes may end sooner (an -ET
+    env, a Gymnasium id), nor for a name that is not an env.
 
     Examples:
         >>> list(episode_budget_problems("HalfCheetah", 200))
@@ -82,7 +84,5 @@ def episode_budget_problems(name: str, total_steps: int) -> Iterator[str]:
         >>> list(episode_budget_problems("Hopper-ET", 200)), list(episode_budget_problems("Pendulum", 200))
         ([], [])
     """
-    spec = _BY_NAME.get(name)
-    if spec is not None and not spec.early_termination and total_steps < spec.horizon:
-        yield (f"total_steps={total_steps}: less than one {name} episode ({spec.horizon} steps); no episode would be "
-               "recorded")
+    if task_problem(name) is None and (problem := get_task(name).budget_problem(total_steps, action_repeat)):
+        yield problem

@@ -7,7 +7,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_mbrl.envs import ImaginedEnv
+from torchrl_mbrl.envs import ModelEnv
 from torchrl_mbrl.modules import EnsembleWorldModel
 from torchrl_mbrl.planners import CEMOptimizer, MPCPlanner, RandomShootingOptimizer, rank_safe
 from torchrl_mbrl.suite import ground_truth_dynamics, make_env
@@ -45,7 +45,7 @@ class HoleyModel(torch.nn.Module):
 def test_the_planner_counts_nonfinite_returns_and_warns_once():
     from torchrl.data import Bounded, Unbounded
 
-    env = ImaginedEnv(HoleyModel(), reward=lambda o, a, n: n, observation_spec=Unbounded((1,)),
+    env = ModelEnv(HoleyModel(), reward=lambda o, a, n: n, observation_spec=Unbounded((1,)),
                       action_spec=Bounded(-1.0, 1.0, (1,)))
     planner = MPCPlanner(env, RandomShootingOptimizer(200), horizon=2, seed=0)
     td = TensorDict(observation=torch.zeros(4, 1), batch_size=[4])

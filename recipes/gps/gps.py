@@ -5,6 +5,10 @@ LQR on fitted dynamics, distilled into a neural policy.
     python recipes/gps/gps.py env=Reacher seed=1
     python recipes/gps/gps.py env=Pendulum sample_on_policy=true     # sample the neural policy after iteration 0
 
+``env`` is any name :func:`torchrl_mbrl.envs.get_task` takes whose env has an analytic, differentiable reward
+``r(observation, action)`` and episodes of one fixed length (the suite's, or one registered with
+``torchrl_mbrl.envs.register_env(..., reward=..., horizon=..., early_termination=False)``).
+
 One iteration (``steps_per_iteration`` env steps, ``steps_per_iteration / horizon`` whole episodes):
 
 1. sample the episodes with the linear-Gaussian controller (smoothed Gaussian noise);
@@ -34,9 +38,10 @@ from dataclasses import dataclass
 import torch
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
-from torchrl.envs import InitTracker, StepCounter, TransformedEnv
+from torchrl.envs import InitTracker, StepCounter
 
-from torchrl_mbrl.envs import RewardFunction
+import torchrl_mbrl.suite  # noqa: F401  (registers the suite's names with get_task)
+from torchrl_mbrl.envs import get_task, with_transforms
 from torchrl_mbrl.modules import (
     DynamicsPrior, GuidedPolicyActor, GuidedPolicyNetwork, LinearGaussianController, LinearGaussianDynamics,
     LinearGaussianPolicy, PolicyPrior, SmoothedNoise, SwitchPolicy, init_lqr_controller,
@@ -46,7 +51,6 @@ from torchrl_mbrl.recipe import RunSettings, host_checks_enabled, recipe_main, s
 from torchrl_mbrl.recipe.footprint import Plan, run_batches
 from torchrl_mbrl.record import METRIC_STREAMS, Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
 from torchrl_mbrl.trainers import GuidedPolicyTrainer
 
 log = logging.getLogger(__name__)
@@ -57,7 +61,6 @@ STEP_RULES = ("laplace", "mc")
 class GPSSettings(RunSettings):
     """The keys of ``config.yaml``: their types, ranges and choices (the values are the YAML's)."""
 
-    env: str = setting(choices=ENV_NAMES)
     steps_per_iteration: int = setting(ge=1)
     sample_on_policy: bool = setting()
     metric_stream: str = setting(choices=METRIC_STREAMS)
@@ -97,7 +100,14 @@ class GPSSettings(RunSettings):
 
     def relations(self):
         yield from super().relations()
-        spec = env_spec(self.env)
+        task = get_task(self.env)
+        if (problem := task.cost_problem("GPS's cost")) is not None:
+            yield problem
+        if task.horizon is None or (task.early_termination and task.kind != "suite"):
+            yield (f"env={self.env}: GPS's local models are indexed by time step and need every episode to run a fixed "
+                   f"horizon; register the env with horizon=... and early_termination=False")
+            return
+        spec = dims(self.env)
         if self.steps_per_iteration % spec.horizon or self.steps_per_iteration < 2 * spec.horizon:
             yield (f"steps_per_iteration={self.steps_per_iteration}: must be a multiple of {self.env}'s horizon "
                    f"{spec.horizon}, at least two episodes")
@@ -123,6 +133,23 @@ class GPSSettings(RunSettings):
                        f"({spec.horizon} steps of {2 * spec.observation_dim + spec.action_dim}-dimensional covariances, "
                        f"{self.steps_per_iteration // spec.horizon} samples' cost Hessians), more than this machine's "
                        f"{have / 2**30:.1f} GiB (the paper lists GPS as N/A there)")
+
+
+@dataclass(frozen=True)
+class Dims:
+    """The sizes GPS's local models are built from."""
+
+    horizon: int
+    observation_dim: int
+    action_dim: int
+
+
+def dims(env: str) -> Dims:
+    """Episode length and observation and action sizes of ``env`` (the suite's from its definition, unbuilt)."""
+    task = get_task(env)
+    source = task.definition if task.definition is not None else task
+    return Dims(task.horizon, source.observation_dim, source.action_dim)
+
 
 
 @dataclass
@@ -155,7 +182,7 @@ def local_models_bytes(env: str, steps_per_iteration: int) -> int:
     and the previous iteration's cost and dynamics (float64). Checked against the peak RSS of one iteration's
     local fits and C-step at Humanoid-ET's sizes with 20- to 60-step horizons: 0.020 GiB a step, plus 0.003 for
     the previous iteration's models, against the formula's 0.024 (24 GiB at its 1000 steps)."""
-    spec = env_spec(env)
+    spec = dims(env)
     T, D, A = spec.horizon, spec.observation_dim, spec.action_dim
     samples = steps_per_iteration // T
     peak = max(3 * samples * T * (D + A) ** 2, 3 * (T - 1) * (2 * D + A) ** 2)
@@ -186,7 +213,7 @@ def schedule(cfg: GPSSettings, total_steps: int) -> Plan:
     """Iterations of ``steps_per_iteration``; the first ones, while the dynamics prior's window of
     ``dynamics_max_samples`` episodes fills, happen once. A short run gets one iteration past them."""
     fpb = cfg.steps_per_iteration
-    filling = math.ceil(cfg.dynamics_max_samples / max(1, fpb // env_spec(cfg.env).horizon)) * fpb
+    filling = math.ceil(cfg.dynamics_max_samples / max(1, fpb // get_task(cfg.env).horizon)) * fpb
     return Plan(filling + fpb, run_batches(total_steps, 0, fpb), fixed_until=filling,
                 checkpoint_every=cfg.checkpoint_every)
 
@@ -197,17 +224,18 @@ def train(cfg: GPSSettings) -> RunResults:
     env_seed, eval_seed, noise_seed, prior_seed, shuffle_seed = spawn_seeds(cfg.seed, 5)
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
-    spec = env_spec(cfg.env)
+    task, spec = get_task(cfg.env), dims(cfg.env)
     T, D, A = spec.horizon, spec.observation_dim, spec.action_dim
     like = dict(dtype=torch.float64, device=device)  # the local models' math in double precision
 
     # StepCounter indexes the time-varying controller and the noise; InitTracker draws each episode's noise
     # an -ET env's episodes go on to the horizon, as the original's agent stepped through `done`
-    full_length = {"termination_grace": T} if spec.termination is not None else {}
-    env = make_env(cfg.env, seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device, **full_length)
-    env = TransformedEnv(env, StepCounter())
+    suite_et = task.definition is not None and task.definition.termination is not None
+    full_length = {"termination_grace": T} if suite_et else {}
+    env = task.make(seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device, **full_length)
+    env = with_transforms(env, StepCounter())
     env.append_transform(InitTracker())
-    eval_env = make_env(cfg.env, seed=eval_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device,
+    eval_env = task.make(seed=eval_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device,
                         **full_length)
 
     x0 = torch.tensor(cfg.init_state, **like) if cfg.init_state is not None else torch.zeros(D, **like)
@@ -228,7 +256,7 @@ def train(cfg: GPSSettings) -> RunResults:
         initial_state_variance=cfg.initial_state_variance, generator=prior_generator)
     policy_prior = PolicyPrior(max_clusters=cfg.policy_max_clusters, min_samples_per_cluster=cfg.policy_min_samples_per_cluster,
                                strength=cfg.policy_prior_strength, generator=prior_generator)
-    reward = RewardFunction(spec)
+    reward = task.reward
 
     collector = Collector(env, run.time_actions(TensorDictSequential(noise, sampler)), frames_per_batch=run.collector_frames,
                           total_frames=-1, device=device)

@@ -6,6 +6,9 @@ true simulator), or through a learned ensemble (``model=ensemble``):
     python recipes/ilqg/ilqg.py env=HalfCheetah linearization=mjd  # MuJoCo's own transition derivatives
     python recipes/ilqg/ilqg.py env=Pendulum model=ensemble total_steps=10000
 
+``env`` is any name :func:`torchrl_mbrl.envs.get_task` takes whose env has an analytic, differentiable reward
+``r(observation, action)`` (the suite's, or one registered with ``torchrl_mbrl.envs.register_env(..., reward=...)``);
+``model=ground_truth`` also needs a settable simulator state (the suite's envs).
 Per-env settings (budgets, batch sizes) are in ``env_overrides.yaml``, which the command line beats. Logs
 ``train/episode_return``, ``time/planning_s`` (seconds per action) and its split into ``time/linearize_s``,
 ``time/quadratize_s``, ``time/backward_s`` and ``time/forward_s`` per env step, ``plan/accepted_steps`` (the
@@ -25,7 +28,8 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import InitTracker, TransformedEnv
 
-from torchrl_mbrl.envs import RewardFunction
+import torchrl_mbrl.suite  # noqa: F401  (registers the suite's names with get_task)
+from torchrl_mbrl.envs import get_task
 from torchrl_mbrl.envs.derivatives import LINEARIZATIONS, linearization_method
 from torchrl_mbrl.modules import ACTIVATIONS, EnsembleWorldModel
 from torchrl_mbrl.planners import DampingSchedule, ILQRPlanner
@@ -33,7 +37,7 @@ from torchrl_mbrl.recipe import RunSettings, recipe_main, setting
 from torchrl_mbrl.recipe.footprint import Plan, run_batches, stored_rows
 from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, ground_truth_dynamics, make_env
+from torchrl_mbrl.suite import episode_budget_problems, ground_truth_dynamics
 from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
 
 log = logging.getLogger(__name__)
@@ -44,7 +48,6 @@ MODELS = ("ground_truth", "ensemble")
 class ILQGSettings(RunSettings):
     """The keys of ``config.yaml``: their types, ranges and choices (the values are the YAML's)."""
 
-    env: str = setting(choices=ENV_NAMES)
     model: str = setting(choices=MODELS)
     linearization: str = setting(choices=LINEARIZATIONS)
     fd_eps: float = setting(gt=0)
@@ -76,13 +79,19 @@ class ILQGSettings(RunSettings):
 
     def relations(self):
         yield from super().relations()
+        task = get_task(self.env)
+        if (problem := task.cost_problem("iLQG's cost")) is not None:
+            yield problem
+        if self.model == "ground_truth" and not task.simulator:
+            yield (f"model=ground_truth: {self.env} has no settable simulator state to plan on (the suite's envs have "
+                   f"one); use model=ensemble")
         yield from episode_budget_problems(self.env, self.total_steps)
         if self.model == "ensemble" and self.init_random_steps >= self.total_steps:
             yield (f"init_random_steps={self.init_random_steps}: not below total_steps={self.total_steps}: the planner "
                    "would never act")
-        if self.model == "ground_truth" and self.linearization in ("autograd", "mjd"):
+        if self.model == "ground_truth" and task.simulator and self.linearization in ("autograd", "mjd"):
             try:  # the method the true dynamics of this env support (cheap: no simulator step)
-                linearization_method(ground_truth_dynamics(self.env, num_threads=1), self.linearization)
+                linearization_method(ground_truth_dynamics(task.name, num_threads=1), self.linearization)
             except ValueError as exc:
                 yield f"linearization={self.linearization}: not for env={self.env}: {exc}"
         if not self.min_damping <= self.damping <= self.max_damping:
@@ -95,9 +104,10 @@ class ILQGSettings(RunSettings):
             yield f"weight_decay={self.weight_decay}: one value, or one per layer ({layers} for hidden_sizes={self.hidden_sizes})"
 
 
+
 def make_planner(cfg: ILQGSettings, model, env, seed: int) -> ILQRPlanner:
     return ILQRPlanner(
-        model, RewardFunction(env_spec(cfg.env)), env.action_spec, horizon=cfg.horizon, iterations=cfg.iterations,
+        model, get_task(cfg.env).reward, env.action_spec, horizon=cfg.horizon, iterations=cfg.iterations,
         num_trajectories=cfg.num_trajectories, max_backtracks=cfg.max_backtracks, backtrack_decay=cfg.backtrack_decay,
         accept_ratio=cfg.accept_ratio,
         damping=DampingSchedule(cfg.damping, cfg.min_damping, cfg.max_damping, cfg.damping_factor),
@@ -134,12 +144,12 @@ def train(cfg: ILQGSettings) -> RunResults:
     device = torch.device(cfg.device)
 
     # InitTracker marks episode starts, where the planner draws fresh candidates
-    env = make_env(cfg.env, seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
+    task = get_task(cfg.env)
+    env = task.make(seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
     env = env.append_transform(InitTracker()) if isinstance(env, TransformedEnv) else TransformedEnv(env, InitTracker())
     if learned:
-        spec = env_spec(cfg.env)
         model = EnsembleWorldModel(
-            spec.observation_dim, spec.action_dim, num_members=cfg.num_members, hidden_sizes=tuple(cfg.hidden_sizes),
+            env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1], num_members=cfg.num_members, hidden_sizes=tuple(cfg.hidden_sizes),
             activation=cfg.activation, probabilistic=True,
             weight_decay=tuple(cfg.weight_decay) if isinstance(cfg.weight_decay, list) else cfg.weight_decay,
             propagation="expectation", whiten_targets=cfg.whiten_targets,  # planned through the members' mean
@@ -148,7 +158,7 @@ def train(cfg: ILQGSettings) -> RunResults:
                                   holdout_ratio=0.0, bootstrap=cfg.num_members > 1, logger=run.logger, seed=model_seed)
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
     else:
-        model = ground_truth_dynamics(cfg.env, num_threads=torch.get_num_threads())  # the harness's thread share
+        model = ground_truth_dynamics(task.name, num_threads=torch.get_num_threads())  # a suite env; the harness's thread share
     planner = make_planner(cfg, model, env, planner_seed)
     timed_planner = run.time_actions(planner)
     collector = Collector(env, timed_planner, frames_per_batch=run.collector_frames, total_frames=-1, device=device,

@@ -1,4 +1,4 @@
-"""MB-MF on the MBBL suite: model-based MPC first, distilled into a neural policy, then fine-tuned by PPO.
+"""MB-MF: model-based MPC first, distilled into a neural policy, then fine-tuned by PPO.
 
 Model-based/model-free hybrid, Nagabandi et al. 2018, https://arxiv.org/abs/1708.02596, as MBBL's MB-MF ran it
 (``mbmf_main.py``, ``mbmf.sh``). One collector on one env runs the phases in turn (a :class:`SwitchPolicy`
@@ -15,6 +15,10 @@ hands over between batches):
 5. ``ppo``: PPO from the cloned policy (a fresh value net) to the budget, 1000 steps per batch.
 
     python recipes/mb_mf/mb_mf.py env=InvertedPendulum seed=0
+    python recipes/mb_mf/mb_mf.py env=gym:InvertedPendulum-v5    # the model learns the reward too
+
+``env`` is any name :func:`torchrl_mbrl.envs.get_task` takes with a fixed episode length (DAgger plays whole
+episodes): where it has no analytic reward, the MPC's model learns one (a reward head).
 
 The phase is a function of the env step (the schedule is fixed by the config) and is saved with the
 policy that acts in it, so a run killed in any phase resumes there. Logs ``train/episode_return``,
@@ -37,7 +41,10 @@ from dataclasses import dataclass
 import torch
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import ClipTransform, InitTracker, TransformedEnv
+from torchrl.envs import EnvBase, InitTracker, TransformedEnv
+
+import torchrl_mbrl.suite  # noqa: F401  (registers the suite's names with get_task)
+from torchrl_mbrl.envs import ModelEnv, Task, clip_actions, get_task
 
 from torchrl_mbrl.modules import (
     ACTIVATIONS, EnsembleWorldModel, RunningMoments, SwitchPolicy, gaussian_actor, reset_log_std, value_network,
@@ -47,8 +54,8 @@ from torchrl_mbrl.recipe import ClipPPOSettings, options, recipe_main, setting
 from torchrl_mbrl.recipe.footprint import Plan, cut_batches
 from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, imagined_env, make_env
-from torchrl_mbrl.trainers import BehaviourCloning, DynamicsTrainer, PPOTrainer, drop_nonfinite, expert_actions
+from torchrl_mbrl.suite import episode_budget_problems, imagined_env
+from torchrl_mbrl.trainers import BehaviourCloning, DynamicsTrainer, PPOUpdater, drop_nonfinite, expert_actions
 
 log = logging.getLogger(__name__)
 PHASES = ("random", "model_based", "dagger", "ppo")
@@ -61,7 +68,6 @@ class MBMFSettings(ClipPPOSettings):
     """The keys of ``config.yaml``: their types, ranges and choices (the values are the YAML's); the PPO
     phase's are :class:`~torchrl_mbrl.recipe.ClipPPOSettings` (``hidden_sizes`` etc. are the policy's)."""
 
-    env: str = setting(choices=ENV_NAMES)
     # the model-based phase
     init_random_steps: int = setting(ge=1)
     model_based_steps: int = setting(ge=1)
@@ -92,6 +98,10 @@ class MBMFSettings(ClipPPOSettings):
 
     def relations(self):
         yield from super().relations()
+        task = get_task(self.env)
+        if task.horizon is None:
+            yield (f"env={self.env}: MB-MF's DAgger and evaluation play whole episodes, and this env has no fixed "
+                   f"episode length; register it with horizon=...")
         if self.model_based_steps < self.init_random_steps:
             yield (f"model_based_steps={self.model_based_steps}: the model-based phase includes the "
                    f"init_random_steps={self.init_random_steps} random steps; at least that many")
@@ -104,7 +114,7 @@ class MBMFSettings(ClipPPOSettings):
         if self.buffer_size < max(self.init_random_steps, self.model_batch_steps):
             yield (f"buffer_size={self.buffer_size}: less than one batch of the model's data (init_random_steps="
                    f"{self.init_random_steps}, then model_batch_steps={self.model_batch_steps})")
-        if self.env in ENV_NAMES:
+        if task.horizon is not None:
             schedule = Schedule.from_settings(self)
             if self.total_steps <= schedule.ppo_start:
                 yield (f"total_steps={self.total_steps}: the random, model-based and DAgger phases take "
@@ -133,7 +143,7 @@ class Schedule:
 
     @classmethod
     def from_settings(cls, cfg: MBMFSettings) -> Schedule:
-        horizon = env_spec(cfg.env).horizon
+        horizon = get_task(cfg.env).horizon
         dagger_batch = math.ceil(cfg.dagger_steps / horizon) * horizon  # MBBL's sampler played whole episodes
         ppo_start = cfg.model_based_steps + cfg.dagger_iterations * dagger_batch
         return cls(cfg.init_random_steps, cfg.model_based_steps, ppo_start, cfg.total_steps, cfg.model_batch_steps,
@@ -166,6 +176,12 @@ class Schedule:
 
 
 # ---- the harness's view of this recipe: its name, its row in the paper, its schedule ----------------------------
+def make_env(task: Task, **kwargs) -> EnvBase:
+    """The real env (``task.make``'s keywords): one function builds the training and the evaluation env."""
+    return task.make(**kwargs)
+
+
+
 DISPLAY_NAME = "MB-MF"
 PAPER_KEY = "mb_mf"
 
@@ -185,18 +201,21 @@ def train(cfg: MBMFSettings) -> RunResults:
     env_seed, planner_seed, model_seed, cloning_seed, eval_seed = spawn_seeds(cfg.seed, 5)
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
-    spec = env_spec(cfg.env)
+    task = get_task(cfg.env)
 
-    # the real env: raw Gaussian actions in the PPO phase, as the PPO recipe (optionally clipped)
-    env = make_env(cfg.env, seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
+    # the real env: raw Gaussian actions in the PPO phase, as the PPO recipe (optionally clipped to its bounds)
+    env = make_env(task, seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
+    observation_dim, action_dim = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
     env = env.append_transform(InitTracker()) if isinstance(env, TransformedEnv) else TransformedEnv(env, InitTracker())
     if cfg.clip_actions:
-        env.append_transform(ClipTransform(in_keys_inv=["action"], out_keys_inv=["action"], low=-1.0, high=1.0))
+        env = clip_actions(env)
 
-    # phase 2: MBBL's RS model and planner (one deterministic net on whitened deltas, random shooting)
+    # phase 2: MBBL's RS model and planner (one deterministic net on whitened deltas, random shooting); it learns
+    # the reward where the env has no analytic one
     model = EnsembleWorldModel(
-        spec.observation_dim, spec.action_dim, num_members=1, hidden_sizes=tuple(cfg.model_hidden_sizes),
+        observation_dim, action_dim, num_members=1, hidden_sizes=tuple(cfg.model_hidden_sizes),
         activation=cfg.model_activation, probabilistic=False, propagation="expectation", whiten_targets=True,
+        learn_reward=task.reward is None,
     ).to(device)
     trainer = DynamicsTrainer(
         model, lr=cfg.model_lr, batch_size=cfg.model_batch_size, epochs=cfg.model_epochs,
@@ -204,21 +223,26 @@ def train(cfg: MBMFSettings) -> RunResults:
         logger=run.logger, seed=model_seed,
     )
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
-    imagined = imagined_env(model, cfg.env, termination_handling="ignore", reward_observation="current", device=device)
+    if task.kind == "suite":  # the suite's reward, termination and [-1, 1] action spec
+        imagined = imagined_env(model, task.name, termination_handling="ignore", reward_observation="current",
+                                device=device)
+    else:
+        imagined = ModelEnv(model, env=env, reward=task.reward, termination=task.termination,
+                            termination_handling="ignore", reward_observation="current", device=device)
     planner = MPCPlanner(imagined, RandomShootingOptimizer(num_candidates=cfg.population), horizon=cfg.horizon,
                          warm_start=False, seed=planner_seed)
 
     # phases 3-5: the policy (cloned, then PPO's), its whitener and value net; the untrained copy plays DAgger
-    moments = RunningMoments(spec.observation_dim).to(device)
+    moments = RunningMoments(observation_dim).to(device)
     sizes = dict(hidden_sizes=tuple(cfg.hidden_sizes), activation=cfg.activation,
                  whitener=moments if cfg.observation_norm else None)
-    actor = gaussian_actor(spec.observation_dim, spec.action_dim, init_log_std=cfg.init_log_std, **sizes).to(device)
+    actor = gaussian_actor(observation_dim, action_dim, init_log_std=cfg.init_log_std, **sizes).to(device)
     initial_actor = copy.deepcopy(actor)
-    critic = value_network(spec.observation_dim, **sizes).to(device)
+    critic = value_network(observation_dim, **sizes).to(device)
     cloning = BehaviourCloning(actor, lr=cfg.bc_lr, batch_size=cfg.bc_batch_size, epochs=cfg.bc_epochs,
                                validation_ratio=cfg.bc_validation_ratio, seed=cloning_seed)
-    ppo = PPOTrainer(actor, critic, **options(cfg, PPOTrainer))
-    eval_env = make_env(cfg.env, seed=eval_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise,
+    ppo = PPOUpdater(actor, critic, **options(cfg, PPOUpdater))
+    eval_env = make_env(task, seed=eval_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise,
                         device=device) if cfg.eval_episodes else None
 
     timed_planner = run.time_actions(planner)
@@ -248,7 +272,7 @@ def train(cfg: MBMFSettings) -> RunResults:
         if fit.val_loss is not None:
             metrics["distill/val_loss"] = fit.val_loss
         if eval_env is not None:
-            returns = run.evaluate(actor, eval_env, steps=cfg.eval_episodes * spec.horizon)
+            returns = run.evaluate(actor, eval_env, steps=cfg.eval_episodes * task.horizon)
             log.info("env step %d: distilled on %d demonstrations (loss %.4f), deterministic return %s",
                      run.env_steps, len(cloning), fit.train_loss[-1], [round(r, 1) for r in returns])
         return metrics
@@ -273,7 +297,7 @@ def train(cfg: MBMFSettings) -> RunResults:
                 cloning.add(transitions)  # what was played is demonstrated, random steps included
                 cloning.perturb_actions(cfg.demo_action_noise)
                 if cfg.pretrain_whitening:
-                    moments.update(batch.get("observation").reshape(-1, spec.observation_dim))
+                    moments.update(batch.get("observation").reshape(-1, observation_dim))
                 if step == schedule.mb_end:  # the model-based phase is over: clone it, DAgger next
                     metrics.update(distill())
                     hand_over_to("initial" if cfg.dagger_actor == "initial" else "actor")

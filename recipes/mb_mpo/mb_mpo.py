@@ -1,4 +1,5 @@
-"""MB-MPO on the MBBL suite: a policy meta-learned (MAML, TRPO outer step) to adapt to any ensemble member.
+"""MB-MPO on any env with a horizon (an MBBL suite env, ``gym:<id>``, ``dmc:<domain>-<task>``, a registered name): a
+policy meta-learned (MAML, TRPO outer step) to adapt to any ensemble member.
 
 Model-Based Meta-Policy-Optimization, Clavera et al. 2018, https://arxiv.org/abs/1809.05214, with the
 settings MBBL tuned. Each task is an ensemble member (``tasks // num_members`` tasks per member). After
@@ -14,6 +15,11 @@ uniform random steps, each iteration:
    the same rollouts, per task.
 
     python recipes/mb_mpo/mb_mpo.py env=Pendulum seed=0
+    python recipes/mb_mpo/mb_mpo.py env=gym:Pendulum-v1
+
+Off the suite, imagination uses the env's registered reward and termination (rows masked after it where the env
+may end early), or, without a reward, the members' reward head (fitted with the dynamics); rollouts start from
+observations of the env's own resets. The env must have a horizon: each task's real path is one episode of it.
 
 Logs ``train/episode_return``, ``imagined/pre_return``, ``imagined/post_return``, ``train/kl``, ``model/*``,
 ``data/rejected_transitions`` and ``imagined/rejected_rollouts`` (real transitions and imagined rollouts with a
@@ -30,10 +36,11 @@ from dataclasses import dataclass
 import torch
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import InitTracker, TransformedEnv
+from torchrl.envs import InitTracker
 from torchrl.objectives.value.functional import generalized_advantage_estimate, reward2go
 
-from torchrl_mbrl.collectors import ImaginedCollector, InitialStateSampler, drop_nonfinite_rollouts
+from torchrl_mbrl.collectors import EnvResetSampler, ImaginedCollector, InitialStateSampler, drop_nonfinite_rollouts
+from torchrl_mbrl.envs import ModelEnv, get_task, with_transforms
 from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import EnsembleWorldModel, LinearFeatureBaseline, TaskCyclingPolicy, gaussian_actor
 from torchrl_mbrl.objectives import MAMLTRPOLoss
@@ -41,7 +48,7 @@ from torchrl_mbrl.recipe import EnsembleDynaSettings, options, recipe_main, sett
 from torchrl_mbrl.recipe.footprint import Plan, run_batches, stored_rows
 from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, imagined_env, make_env
+from torchrl_mbrl.suite import imagined_env  # registers the suite's names with get_task
 from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
 
 log = logging.getLogger(__name__)
@@ -53,7 +60,6 @@ class MBMPOSettings(EnsembleDynaSettings):
     TRPO's and the ensemble's are
     :class:`~torchrl_mbrl.recipe.EnsembleDynaSettings`."""
 
-    env: str = setting(choices=ENV_NAMES)
     init_random_steps: int = setting(ge=0)
     tasks: int = setting(ge=1)
     maml_steps: int = setting(ge=1)
@@ -72,8 +78,12 @@ class MBMPOSettings(EnsembleDynaSettings):
         if self.init_random_steps >= self.total_steps:
             yield (f"init_random_steps={self.init_random_steps}: below total_steps={self.total_steps}, or the run "
                    "only acts at random")
-        if self.env in ENV_NAMES:
-            batch = max(self.init_random_steps, self.tasks * env_spec(self.env).horizon)
+        horizon = get_task(self.env).horizon
+        if horizon is None:
+            yield (f"env={self.env!r}: MB-MPO collects one real path of the env's horizon per task, and this env has "
+                   "none (unbounded episodes); register it with horizon=... (torchrl_mbrl.envs.register_env)")
+        else:
+            batch = max(self.init_random_steps, self.tasks * horizon)
             if self.buffer_size < batch:  # else the first fit already misses part of its batch
                 yield (f"buffer_size={self.buffer_size}: at least one batch of real data ({batch} steps: the larger of "
                        f"init_random_steps and tasks x the env's horizon)")
@@ -105,7 +115,7 @@ PAPER_KEY = "mb_mpo"
 def schedule(cfg: MBMPOSettings, total_steps: int) -> Plan:
     """The random phase, then batches of one path per task; after every batch but the last, the ensemble refitted
     on every stored row and a meta-policy phase."""
-    random_steps, fpb = cfg.init_random_steps, cfg.tasks * env_spec(cfg.env).horizon
+    random_steps, fpb = cfg.init_random_steps, cfg.tasks * get_task(cfg.env).horizon
     batches = run_batches(total_steps, random_steps, fpb)
     return Plan(random_steps + fpb, batches, acting_from=random_steps, skips_last_round=True,
                 model_fit="per_minibatch_step", checkpoint_every=cfg.checkpoint_every,
@@ -114,19 +124,19 @@ def schedule(cfg: MBMPOSettings, total_steps: int) -> Plan:
 
 def train(cfg: MBMPOSettings) -> RunResults:
     """One MB-MPO run; ``cfg`` as :func:`configure` leaves it (validated)."""
-    spec = env_spec(cfg.env)
-    run = Run.from_config({**cfg.to_dict(), "frames_per_batch": cfg.tasks * spec.horizon}, algorithm="mb_mpo")
+    task = get_task(cfg.env)
+    run = Run.from_config({**cfg.to_dict(), "frames_per_batch": cfg.tasks * task.horizon}, algorithm="mb_mpo")
     env_seed, model_seed, imagination_seed, start_seed = spawn_seeds(cfg.seed, 4)
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
 
     # the real env; InitTracker marks the episode starts at which the policy moves to the next task
-    env = TransformedEnv(make_env(cfg.env, seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise,
-                                  device=device), InitTracker())
+    env = with_transforms(task.make(seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise,
+                                    device=device), InitTracker())
 
     model = EnsembleWorldModel(
-        spec.observation_dim, spec.action_dim, num_members=cfg.num_members, hidden_sizes=tuple(cfg.hidden_sizes),
-        activation=cfg.activation, propagation="fixed_model",
+        task.observation_dim, task.action_dim, num_members=cfg.num_members, hidden_sizes=tuple(cfg.hidden_sizes),
+        activation=cfg.activation, propagation="fixed_model", learn_reward=task.reward is None,  # no reward: learn it
     ).to(device)
     trainer = DynamicsTrainer(
         model, lr=cfg.model_lr, batch_size=cfg.model_batch_size, epochs=cfg.model_epochs, holdout_ratio=cfg.holdout_ratio,
@@ -135,19 +145,26 @@ def train(cfg: MBMPOSettings) -> RunResults:
     )
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
 
-    actor = gaussian_actor(spec.observation_dim, spec.action_dim, hidden_sizes=tuple(cfg.policy_hidden_sizes),
+    actor = gaussian_actor(task.observation_dim, task.action_dim, hidden_sizes=tuple(cfg.policy_hidden_sizes),
                            activation=cfg.policy_activation, init_log_std=cfg.init_log_std).to(device)
     behaviour = TaskCyclingPolicy(actor)  # task k's adapted parameters for the k-th real path of a batch
     loss = MAMLTRPOLoss(actor, **options(cfg, MAMLTRPOLoss))
-    baseline = LinearFeatureBaseline(spec.observation_dim, reg_coeff=cfg.baseline_reg)
+    baseline = LinearFeatureBaseline(task.observation_dim, reg_coeff=cfg.baseline_reg)
 
     # imagination: rollouts_per_task rows per task, each task on its member for the whole rollout
-    horizon = cfg.imagined_horizon or spec.horizon
-    imagined = imagined_env(model, cfg.env, termination_handling="mask" if spec.early_termination else "ignore",
-                            seed=imagination_seed, device=device)
+    horizon = cfg.imagined_horizon or task.horizon
+    if task.definition is not None:  # the suite's reward, termination and specs
+        imagined = imagined_env(model, cfg.env, termination_handling="mask" if task.early_termination else "ignore",
+                                seed=imagination_seed, device=device)
+        starts = InitialStateSampler(task.definition, seed=start_seed)
+    else:  # the registered reward (None: the model's head) and termination, starts from the env's resets
+        masked = task.early_termination and task.termination is not None
+        imagined = ModelEnv(model, reward=task.reward, termination=task.termination, env=env,
+                            termination_handling="mask" if masked else "ignore", seed=imagination_seed, device=device)
+        starts = EnvResetSampler(task.make(seed=start_seed, device=device))
     source = ImaginedCollector(
         imagined, actor, num_rollouts=cfg.tasks * cfg.rollouts_per_task, horizon=horizon,
-        start_sampler=InitialStateSampler(spec, seed=start_seed), clip_actions=False,
+        start_sampler=starts, clip_actions=False,
         observation_clip=cfg.observation_clip, seed=imagination_seed,
         compile=cfg.compile_imagination,
     )

@@ -1,4 +1,5 @@
-"""ME-TRPO on the MBBL suite: TRPO on rollouts imagined by a deterministic model ensemble.
+"""ME-TRPO on any env with a horizon (an MBBL suite env, ``gym:<id>``, ``dmc:<domain>-<task>``, a registered name):
+TRPO on rollouts imagined by a deterministic model ensemble.
 
 Model-Ensemble Trust-Region Policy Optimization, Kurutach et al. 2018, https://arxiv.org/abs/1802.10592, as
 mbbl-metrpo ran it for the benchmark. After uniform random paths, each outer iteration:
@@ -12,6 +13,11 @@ mbbl-metrpo ran it for the benchmark. After uniform random paths, each outer ite
 4. collect ``onpolicy_paths`` real paths with the stochastic policy; their returns are the metric.
 
     python recipes/me_trpo/me_trpo.py env=Pendulum seed=0
+    python recipes/me_trpo/me_trpo.py env=gym:Pendulum-v1
+
+Off the suite, imagination uses the env's registered reward and termination, or, without a reward, the members'
+reward head (fitted with the dynamics); rollouts start from observations of the env's own resets (a copy of it
+seeded from the run's start stream). The env must have a horizon: real data comes in paths of it.
 
 Logs ``train/episode_return`` (real paths), ``imagined/return``, ``train/kl``, ``model/*``,
 ``data/rejected_transitions`` and ``imagined/rejected_rollouts`` (real transitions and imagined rollouts with a
@@ -30,7 +36,11 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import ValueEstimators
 
-from torchrl_mbrl.collectors import MEMBER_MODES, ImaginedCollector, InitialStateSampler, drop_nonfinite_rollouts
+from torchrl_mbrl.collectors import (
+    MEMBER_MODES, EnvResetSampler, ImaginedCollector, InitialStateSampler, drop_nonfinite_rollouts,
+)
+from torchrl_mbrl.envs import get_task
+from torchrl_mbrl.envs import ModelEnv
 from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import EnsembleWorldModel, LinearFeatureBaseline, gaussian_actor, reset_log_std
 from torchrl_mbrl.objectives import TRPOLoss
@@ -38,7 +48,7 @@ from torchrl_mbrl.recipe import EnsembleDynaSettings, options, recipe_main, sett
 from torchrl_mbrl.recipe.footprint import Plan, run_batches, stored_rows
 from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, imagined_env, make_env
+from torchrl_mbrl.suite import imagined_env  # registers the suite's names with get_task
 from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
 
 log = logging.getLogger(__name__)
@@ -50,7 +60,6 @@ class METRPOSettings(EnsembleDynaSettings):
     TRPO's and the ensemble's are
     :class:`~torchrl_mbrl.recipe.EnsembleDynaSettings`."""
 
-    env: str = setting(choices=ENV_NAMES)
     random_paths: int = setting(ge=0)
     onpolicy_paths: int = setting(ge=1)
     eval_every: int = setting(ge=1)
@@ -67,12 +76,13 @@ class METRPOSettings(EnsembleDynaSettings):
 
     def relations(self):
         yield from super().relations()
-        episode = env_spec(self.env).horizon if self.env in ENV_NAMES else None
-        horizon = self.imagined_horizon or episode
-        if horizon is not None and self.imagined_steps < horizon:
-            yield f"imagined_steps={self.imagined_steps}: at least one rollout of the horizon ({horizon} for {self.env})"
+        episode = get_task(self.env).horizon
         if episode is None:
+            yield horizon_problem(self.env)
             return
+        horizon = self.imagined_horizon or episode
+        if self.imagined_steps < horizon:
+            yield f"imagined_steps={self.imagined_steps}: at least one rollout of the horizon ({horizon} for {self.env})"
         if self.random_paths * episode >= self.total_steps:
             yield (f"random_paths={self.random_paths}: its {self.random_paths * episode} steps leave none of "
                    f"total_steps={self.total_steps} to the policy")
@@ -80,6 +90,12 @@ class METRPOSettings(EnsembleDynaSettings):
         if self.buffer_size < paths * episode:  # else the first fit already misses part of its batch
             yield (f"buffer_size={self.buffer_size}: at least one batch of real data ({paths * episode} steps: "
                    f"{paths} paths of {episode})")
+
+
+def horizon_problem(env: str) -> str:
+    """The refusal of an env without a horizon: ME-TRPO collects and imagines whole paths of it."""
+    return (f"env={env!r}: ME-TRPO collects real data in paths of the env's horizon, and this env has none "
+            "(unbounded episodes); register it with horizon=... (torchrl_mbrl.envs.register_env) or pick another env")
 
 
 def imagined_rollouts(imagined_steps: int, parallel_rollouts: int, horizon: int) -> int:
@@ -102,7 +118,7 @@ PAPER_KEY = "me_trpo"
 def schedule(cfg: METRPOSettings, total_steps: int) -> Plan:
     """``random_paths`` random paths, then batches of ``onpolicy_paths`` paths; after every batch but the last, the
     ensemble refitted on every stored row and a policy phase."""
-    horizon = env_spec(cfg.env).horizon
+    horizon = get_task(cfg.env).horizon
     random_steps, fpb = cfg.random_paths * horizon, cfg.onpolicy_paths * horizon
     batches = run_batches(total_steps, random_steps, fpb)
     return Plan(random_steps + fpb, batches, acting_from=random_steps, skips_last_round=True,
@@ -112,7 +128,8 @@ def schedule(cfg: METRPOSettings, total_steps: int) -> Plan:
 
 def train(cfg: METRPOSettings) -> RunResults:
     """One ME-TRPO run; ``cfg`` as :func:`configure` leaves it (env overrides merged, validated)."""
-    horizon = env_spec(cfg.env).horizon
+    task = get_task(cfg.env)
+    horizon = task.horizon
     run = Run.from_config(
         {**cfg.to_dict(), "frames_per_batch": cfg.onpolicy_paths * horizon, "init_random_steps": cfg.random_paths * horizon},
         algorithm="me_trpo",
@@ -121,13 +138,12 @@ def train(cfg: METRPOSettings) -> RunResults:
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
 
-    env = make_env(cfg.env, seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
-    spec = env_spec(cfg.env)
+    env = task.make(seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
 
-    # the ensemble, refit on every real transition after each real batch
+    # the ensemble, refit on every real transition after each real batch; it learns the reward where the env has none
     model = EnsembleWorldModel(
-        spec.observation_dim, spec.action_dim, num_members=cfg.num_members, hidden_sizes=tuple(cfg.hidden_sizes),
-        activation=cfg.activation, propagation="random_model",
+        task.observation_dim, task.action_dim, num_members=cfg.num_members, hidden_sizes=tuple(cfg.hidden_sizes),
+        activation=cfg.activation, propagation="random_model", learn_reward=task.reward is None,
     ).to(device)
     trainer = DynamicsTrainer(
         model, lr=cfg.model_lr, batch_size=cfg.model_batch_size, epochs=cfg.model_epochs,
@@ -138,18 +154,24 @@ def train(cfg: METRPOSettings) -> RunResults:
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
 
     # the policy, its baseline and TRPO; GAE reads the baseline's values of the imagined steps
-    actor = gaussian_actor(spec.observation_dim, spec.action_dim, hidden_sizes=tuple(cfg.policy_hidden_sizes),
+    actor = gaussian_actor(task.observation_dim, task.action_dim, hidden_sizes=tuple(cfg.policy_hidden_sizes),
                            activation=cfg.policy_activation, init_log_std=cfg.init_log_std).to(device)
-    baseline = LinearFeatureBaseline(spec.observation_dim, reg_coeff=cfg.baseline_reg).to(device)
+    baseline = LinearFeatureBaseline(task.observation_dim, reg_coeff=cfg.baseline_reg).to(device)
     loss = TRPOLoss(actor, baseline, **options(cfg, TRPOLoss))
     loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
 
-    # imagination: the env's reward, no termination, starts from the true initial distribution
-    imagined = imagined_env(model, cfg.env, termination_handling="ignore", seed=imagination_seed, device=device)
+    # imagination: the env's reward (or the model's), no termination, starts from the true initial distribution
+    if task.definition is not None:  # the suite's reward, termination and specs
+        imagined = imagined_env(model, cfg.env, termination_handling="ignore", seed=imagination_seed, device=device)
+        starts = InitialStateSampler(task.definition, seed=start_seed)
+    else:  # the registered reward (None: the model's head) and termination, starts from the env's resets
+        imagined = ModelEnv(model, reward=task.reward, termination=task.termination, env=env,
+                            termination_handling="ignore", seed=imagination_seed, device=device)
+        starts = EnvResetSampler(task.make(seed=start_seed, device=device))
     imagined_horizon = cfg.imagined_horizon or horizon
     source = ImaginedCollector(
         imagined, actor, num_rollouts=imagined_rollouts(cfg.imagined_steps, cfg.parallel_rollouts, imagined_horizon),
-        horizon=imagined_horizon, start_sampler=InitialStateSampler(spec, seed=start_seed), member_mode=cfg.member_mode,
+        horizon=imagined_horizon, start_sampler=starts, member_mode=cfg.member_mode,
         observation_clip=cfg.observation_clip, seed=imagination_seed,
         compile=cfg.compile_imagination,
     )

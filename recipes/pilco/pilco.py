@@ -1,4 +1,4 @@
-"""PILCO on the MBBL suite: a sparse-GP dynamics model, an RBF controller, and policy search on the expected return
+"""PILCO: a sparse-GP dynamics model, an RBF controller, and policy search on the expected return
 computed by moment matching (torchrl_mbrl.modules.SparseGPWorldModel, torchrl_mbrl.objectives.PILCOLoss).
 
 PILCO, Deisenroth and Rasmussen 2011, https://mlg.eng.cam.ac.uk/pub/pdf/DeiRas11.pdf; MBBL's implementation is
@@ -6,6 +6,11 @@ edlanglois/mbbl-pilco.
 
     python recipes/pilco/pilco.py env=MountainCar total_steps=2000
     python recipes/pilco/pilco.py env=CartPole seed=1 resume=true
+
+``env`` is any name :func:`torchrl_mbrl.envs.get_task` takes whose env has a fixed episode length and an
+analytic, differentiable reward ``r(observation, action)`` (the suite's, or one registered with
+``torchrl_mbrl.envs.register_env(..., reward=..., horizon=...)``) and symmetric action bounds (the controller's
+``max_action * sin``).
 
 One iteration is one episode (``horizon`` env steps) with the controller's deterministic action, then:
 
@@ -31,14 +36,14 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules.models.rbf_controller import RBFController
 
-from torchrl_mbrl.envs import RewardFunction
+import torchrl_mbrl.suite  # noqa: F401  (registers the suite's names with get_task)
+from torchrl_mbrl.envs import Task, action_bounds, get_task
 from torchrl_mbrl.modules import SparseGPWorldModel, minimize_keep_best, moment_controller_actor
 from torchrl_mbrl.objectives import PILCOLoss
 from torchrl_mbrl.recipe import RunSettings, recipe_main, setting
 from torchrl_mbrl.recipe.footprint import Plan, run_batches, stored_rows
 from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, make_env
 from torchrl_mbrl.trainers import drop_nonfinite
 
 log = logging.getLogger(__name__)
@@ -48,7 +53,6 @@ log = logging.getLogger(__name__)
 class PILCOSettings(RunSettings):
     """The keys of ``config.yaml``: their types and ranges (the values are the YAML's)."""
 
-    env: str = setting(choices=ENV_NAMES)
     num_inducing: int = setting(ge=1)
     min_noise: float = setting(ge=0)
     jitter: float = setting(ge=0)
@@ -61,18 +65,43 @@ class PILCOSettings(RunSettings):
     policy_iterations: int = setting(ge=1)
     initial_state_samples: int = setting(ge=2)
 
+    def relations(self):
+        yield from super().relations()
+        task = get_task(self.env)
+        if (problem := task.cost_problem("PILCO's reward")) is not None:
+            yield problem
+        if task.horizon is None:
+            yield (f"env={self.env}: a PILCO iteration is one episode of a fixed length, and this env has none; "
+                   f"register it with horizon=...")
 
-def initial_state_distribution(name: str, samples: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mean and covariance (float64) of the first observations of ``samples`` resets of env ``name``."""
-    env = make_env(name, seed=seed)
+
+
+def max_action(env) -> float | torch.Tensor:
+    """The controller's bound: the env's upper action bound, which must mirror the lower one."""
+    low, high = action_bounds(env, needed_by="PILCO's controller (actions squashed into the bounds)")
+    if isinstance(low, float):
+        symmetric, bound = low == -high, high
+    else:
+        symmetric, bound = torch.equal(low, -high), high.double()
+    if not symmetric:
+        shown = (low, high) if isinstance(low, float) else (low.tolist(), high.tolist())
+        raise ValueError(f"PILCO's controller squashes its actions into [-b, b]; this env's bounds are {shown[0]} "
+                         f"to {shown[1]}: register it with its actions rescaled to symmetric bounds")
+    return bound
+
+
+def initial_state_distribution(task: Task, samples: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and covariance (float64) of the first observations of ``samples`` resets of the env of ``task``."""
+    env = task.make(seed=seed)
     obs = torch.stack([env.reset()["observation"] for _ in range(samples)]).to(torch.float64)
     env.close()
     return obs.mean(0), torch.cov(obs.T).reshape(obs.shape[1], obs.shape[1])
 
 
-def rbf_controller(observation_dim: int, action_dim: int, num_basis: int) -> RBFController:
+def rbf_controller(observation_dim: int, action_dim: int, num_basis: int,
+                   max_action: float | torch.Tensor = 1.0) -> RBFController:
     """TorchRL's RBF controller initialised as MBBL's: centres and weights N(0, 1), lengthscales e, in float64."""
-    controller = RBFController(observation_dim, action_dim, max_action=1.0, n_basis=num_basis).double()
+    controller = RBFController(observation_dim, action_dim, max_action=max_action, n_basis=num_basis).double()
     with torch.no_grad():
         controller.centers.normal_()
         controller.weights.normal_()
@@ -105,27 +134,28 @@ PAPER_KEY = "pilco"
 def schedule(cfg: PILCOSettings, total_steps: int) -> Plan:
     """Per episode: a GP fit on the newest ``max_transitions`` transitions, then a policy search; a short run of
     three episodes."""
-    horizon = env_spec(cfg.env).horizon
+    horizon = get_task(cfg.env).horizon
     batches = run_batches(total_steps, 0, horizon)
     return Plan(3 * horizon, batches, model_fit="per_row_evaluation", checkpoint_every=cfg.checkpoint_every,
                 fit_rows=stored_rows(batches, lambda i, start, end: end - start, cfg.max_transitions))
 
 
 def train(cfg: PILCOSettings) -> RunResults:
-    spec = env_spec(cfg.env)
-    horizon = spec.horizon
+    task = get_task(cfg.env)
+    horizon = task.horizon
     run = Run.from_config({**cfg.to_dict(), "frames_per_batch": horizon}, algorithm="pilco")
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
     model_seed, start_seed = spawn_seeds(cfg.seed, 3)[1:]
 
-    env = make_env(cfg.env, seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
-    controller = rbf_controller(spec.observation_dim, spec.action_dim, cfg.num_basis).to(device)
-    model = SparseGPWorldModel(spec.observation_dim, spec.action_dim, num_inducing=cfg.num_inducing,
+    env = task.make(seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
+    observation_dim, action_dim = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
+    controller = rbf_controller(observation_dim, action_dim, cfg.num_basis, max_action(env)).to(device)
+    model = SparseGPWorldModel(observation_dim, action_dim, num_inducing=cfg.num_inducing,
                                min_noise=cfg.min_noise, jitter=cfg.jitter, variance=cfg.model_variance,
                                curb=cfg.model_curb).to(device)
-    loss = PILCOLoss(model, controller, RewardFunction(spec), horizon=min(cfg.planning_horizon, horizon))
-    mean, cov = initial_state_distribution(cfg.env, cfg.initial_state_samples, start_seed)
+    loss = PILCOLoss(model, controller, task.reward, horizon=min(cfg.planning_horizon, horizon))
+    mean, cov = initial_state_distribution(task, cfg.initial_state_samples, start_seed)
     start = TensorDict(observation_mean=mean.to(device), observation_cov=cov.to(device))
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.max_transitions, device=device))
 

@@ -1,9 +1,13 @@
-"""SAC on the MBBL suite: TorchRL's SACLoss, Collector and replay buffer.
+"""SAC on any env (an MBBL suite env, ``gym:<id>``, ``dmc:<domain>-<task>``, a registered name): TorchRL's SACLoss,
+Collector and replay buffer.
 
 Soft Actor-Critic, Haarnoja et al. 2018, https://arxiv.org/abs/1812.05905 (automatic temperature).
 
     python recipes/sac/sac.py env=Pendulum seed=0 total_steps=200000
     python recipes/sac/sac.py env=HalfCheetah logger=wandb resume=true
+    python recipes/sac/sac.py env=gym:Pendulum-v1 total_steps=20000
+
+The squashed Gaussian spans the env's action bounds (the suite's are [-1, 1]).
 
 Logs ``train/episode_return`` (and ``train/loss_*``, ``train/alpha``, ``time/updates_per_s``, and
 ``data/rejected_transitions``: transitions with a NaN or inf kept out of the buffer) against env steps; writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps.
@@ -16,15 +20,17 @@ from dataclasses import dataclass
 import torch
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import EnvBase
 from torchrl.objectives import SACLoss, SoftUpdate
 
+from torchrl_mbrl.envs import Task, action_bounds, get_task, rescales_actions
 from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import gaussian_actor, q_network
 from torchrl_mbrl.recipe import OffPolicySettings, recipe_main, setting
 from torchrl_mbrl.recipe.footprint import Plan, replay_plan
 from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, make_env
+from torchrl_mbrl.suite import episode_budget_problems  # registers the suite's names with get_task
 from torchrl_mbrl.trainers import drop_nonfinite
 
 log = logging.getLogger(__name__)
@@ -35,7 +41,6 @@ class SACSettings(OffPolicySettings):
     """The keys of ``config.yaml``: their types and ranges (the values are the YAML's); the shared ones are
     :class:`~torchrl_mbrl.recipe.OffPolicySettings`."""
 
-    env: str = setting(choices=ENV_NAMES)
     alpha_init: float = setting(gt=0)
 
     def relations(self):
@@ -54,19 +59,28 @@ def schedule(cfg: SACSettings, total_steps: int) -> Plan:
                        random_steps=cfg.init_random_steps, checkpoint_every=cfg.checkpoint_every)
 
 
+def make_env(task: Task, **kwargs) -> EnvBase:
+    """The real env (``task.make``'s keywords): one function builds the training and the evaluation env."""
+    return task.make(**kwargs)
+
+
+
 def train(cfg: SACSettings) -> RunResults:
     run = Run.from_config(cfg.to_dict(), algorithm="sac")
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
 
     # env and networks
-    env = make_env(cfg.env, seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
-    eval_env = make_env(cfg.env, seed=spawn_seeds(cfg.seed, 3)[2], obs_noise=cfg.obs_noise,
+    task = get_task(cfg.env)
+    env = make_env(task, seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
+    eval_env = make_env(task, seed=spawn_seeds(cfg.seed, 3)[2], obs_noise=cfg.obs_noise,
                         action_noise=cfg.action_noise, device=device)  # its own initial states, as rlkit's
-    spec = env_spec(cfg.env)
     sizes = dict(hidden_sizes=tuple(cfg.hidden_sizes), activation=cfg.activation)
-    actor = gaussian_actor(spec.observation_dim, spec.action_dim, squashed=True, **sizes).to(device)
-    qvalue = q_network(spec.observation_dim, spec.action_dim, **sizes).to(device)
+    actor = gaussian_actor(task.observation_dim, task.action_dim, squashed=True, **sizes).to(device)
+    if rescales_actions(env):  # TanhNormal over the env's bounds, its log-prob with the affine map's Jacobian
+        low, high = action_bounds(env)
+        actor.module[-1].distribution_kwargs.update(low=low, high=high)
+    qvalue = q_network(task.observation_dim, task.action_dim, **sizes).to(device)
 
     # loss, target networks, optimisers, buffer
     loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=cfg.alpha_init, action_spec=env.action_spec)

@@ -11,8 +11,14 @@ pets_cem:
   Hopper: {horizon: 100}
   Hopper-ET: {horizon: 100}
   # a dm_control task with a learned reward: PlaNet's action repeat and planning horizon for cartpole, one
-  # episode (1000 control steps / 8) per batch
-  dmc/cartpole-swingup: {action_repeat: 8, frames_per_batch: 125, horizon: 12, init_random_steps: 125}
+  # episode (1000 control steps / 8) per batch; under both spellings of its name
+  dmc:cartpole-swingup: &dmc_cartpole_swingup {action_repeat: 8, frames_per_batch: 125, horizon: 12, init_random_steps: 125}
+  dmc/cartpole-swingup: *dmc_cartpole_swingup
+  # Gymnasium envs with a learned reward: one episode of random steps, then a refit after every episode (200
+  # steps for Pendulum; InvertedPendulum's episodes end early, so every step of a batch trains); CEM's initial
+  # variance by PETS's rule ((high - low) / 4)^2 for their action bounds ([-2, 2] and [-3, 3]; 0.25 is [-1, 1]'s)
+  gym:Pendulum-v1: {frames_per_batch: 200, init_random_steps: 200, cem_init_variance: 1.0}
+  gym:InvertedPendulum-v5: {frames_per_batch: 200, init_random_steps: 200, train_on: all, cem_init_variance: 2.25}
 
 gt_rs: {}
 

@@ -8,7 +8,7 @@ total_steps: 20000
 obs_noise: 0.0
 action_noise: 0.0
 device: cpu
-action_repeat: 1            # dm_control tasks (env=dmc/<domain>-<task>) only
+action_repeat: 1            # dm_control tasks (env=dmc:<domain>-<task>) only
 
 # model: the true simulator (GroundTruthDynamics), state rebuilt from each observation
 model: ground_truth

@@ -8,7 +8,7 @@ total_steps: 200000
 obs_noise: 0.0
 action_noise: 0.0
 device: cpu
-action_repeat: 1            # dm_control tasks (env=dmc/<domain>-<task>) only
+action_repeat: 1            # dm_control tasks (env=dmc:<domain>-<task>) only
 
 # model: PETS's PE ensemble, 5 probabilistic members, 4x200 swish, per-layer weight decay
 model: probabilistic        # probabilistic | deterministic | ground_truth

@@ -8,7 +8,7 @@ total_steps: 200000
 obs_noise: 0.0
 action_noise: 0.0
 device: cpu
-action_repeat: 1            # dm_control tasks (env=dmc/<domain>-<task>) only
+action_repeat: 1            # dm_control tasks (env=dmc:<domain>-<task>) only
 
 # model: MBBL's single deterministic net, 1000x1000 ReLU, MSE on normalised deltas
 model: deterministic        # probabilistic | deterministic | ground_truth

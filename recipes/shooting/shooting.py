@@ -6,11 +6,14 @@ true simulator. One loop, five variants, each a config of the paper's settings:
     python recipes/shooting/shooting.py --config-name pets_cem  env=CartPole      # PETS-CEM
     python recipes/shooting/shooting.py --config-name gt_rs     env=Hopper        # random shooting on the true dynamics
     python recipes/shooting/shooting.py --config-name gt_cem    env=Hopper horizon=50
-    python recipes/shooting/shooting.py --config-name pets_cem  env=dmc/cartpole-swingup   # dm_control, learned reward
+    python recipes/shooting/shooting.py --config-name pets_cem  env=dmc:cartpole-swingup   # dm_control, learned reward
+    python recipes/shooting/shooting.py --config-name pets_cem  env=gym:Pendulum-v1        # Gymnasium, learned reward
 
 Per-env differences (planning depths, one episode per batch) are in ``env_overrides.yaml``, which the command
-line beats. ``env`` is an MBBL suite name or ``dmc/<domain>-<task>`` (a dm_control task through TorchRL's
-``DMControlEnv``, whose reward the ensemble learns). Logs ``train/episode_return``, ``time/planning_s``
+line beats. ``env`` is any name :func:`torchrl_mbrl.envs.get_task` takes: an MBBL suite name, ``gym:<id>``,
+``dmc:<domain>-<task>`` (or ``dmc/...``), or a name registered with ``torchrl_mbrl.envs.register_env``; where
+the env has no analytic reward the ensemble learns it, and the ground-truth variants need the suite's settable
+simulator. Logs ``train/episode_return``, ``time/planning_s``
 (seconds per action), ``model/*`` and ``time/model_fit_s`` against env steps; writes ``run_dir/results.json``;
 checkpoints every ``checkpoint_every`` steps (``resume=true`` continues).
 """
@@ -24,11 +27,11 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase, InitTracker, TransformedEnv
 
+import torchrl_mbrl.suite  # noqa: F401  (registers the suite's names with get_task)
 from torchrl_mbrl.envs import (
-    GRACE_RULES, GT_PROTOCOLS, REWARD_OBSERVATIONS, TERMINATION_HANDLING, ImaginedEnv, RewardFunction, TerminationFunction,
-    add_noise,
+    GRACE_RULES, GT_PROTOCOLS, REWARD_OBSERVATIONS, TERMINATION_HANDLING, ModelEnv, Task,
+    TerminationFunction, get_task,
 )
-from torchrl_mbrl.envs.dm_control import dm_control_env
 from torchrl_mbrl.envs.mujoco_sim import MujocoSimulator
 from torchrl_mbrl.modules import PROPAGATIONS, EnsembleWorldModel
 from torchrl_mbrl.modules.activations import ACTIVATIONS
@@ -37,7 +40,7 @@ from torchrl_mbrl.recipe import RunSettings, recipe_main, setting
 from torchrl_mbrl.recipe.footprint import Plan, run_batches, stored_rows
 from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, ground_truth_dynamics, make_env
+from torchrl_mbrl.suite import episode_budget_problems, ground_truth_dynamics
 from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
 
 log = logging.getLogger(__name__)
@@ -47,10 +50,6 @@ REWARDS = ("auto", "analytic", "learned")
 OPTIMIZERS = ("cem", "random_shooting")
 HOLDOUT_SOURCES = ("all", "newest")  # the whole buffer, or the newest batch only (MBBL's RS)
 TRAINING_DATA = ("all", "first_episode")  # what of a planned batch is stored: all of it, or its first episode (PETS)
-
-
-def _is_task(name: str) -> bool:
-    return name in ENV_NAMES or (name.startswith("dmc/") and "-" in name)
 
 
 # the learned model's keys, needed where a model is learned (the ground-truth configs leave them out)
@@ -70,7 +69,6 @@ class ShootingSettings(RunSettings):
     """The keys of the variants' YAML files: their types, ranges and choices (the values are the YAML's)."""
 
     algorithm: str = setting(choices=VARIANTS)
-    env: str = setting(valid=_is_task, valid_text="an MBBL env (" + ", ".join(ENV_NAMES) + ") or dmc/<domain>-<task>")
     action_repeat: int = setting(ge=1)
     # dynamics
     model: str = setting(choices=MODELS)
@@ -114,33 +112,47 @@ class ShootingSettings(RunSettings):
 
     def relations(self):
         yield from super().relations()
-        learned, dmc = self.model != "ground_truth", self.env.startswith("dmc/")
-        if not learned and (dmc or self.reward == "learned"):
+        task, learned = get_task(self.env), self.model != "ground_truth"
+        if not learned and not task.simulator:
+            yield (f"model=ground_truth: {self.env} has no settable simulator state to plan on (the suite's envs "
+                   f"have one); use a learned model (--config-name pets_cem or pets_rs)")
+        elif not learned and self.reward == "learned":
             yield f"model=ground_truth: needs an MBBL env with its analytic reward (env={self.env}, reward={self.reward})"
-        if dmc and self.reward == "analytic":
+        elif task.reward is None and self.reward == "analytic":
             yield f"reward=analytic: {self.env} has no analytic reward here; use reward=learned (or auto)"
-        if not dmc and self.action_repeat != 1:
+        if self.termination != "ignore" and termination_of(task) is None:
+            yield (f"termination={self.termination}: {self.env} has no termination function; use termination=ignore, "
+                   f"or register the env with termination=...")
+        if task.kind == "suite" and self.action_repeat != 1:
             yield f"action_repeat={self.action_repeat}: the suite's envs keep MBBL's own frame skip; use 1"
+        elif task.kind != "dmc" and self.action_repeat != 1:
+            yield f"action_repeat={self.action_repeat}: only dm_control tasks (dmc:<domain>-<task>) repeat actions; use 1"
+        if task.kind != "suite" and self.termination_grace != 0:
+            yield f"termination_grace={self.termination_grace}: for the suite's -ET envs only; use 0 on {self.env}"
         if self.optimizer == "cem" and self.num_elites > self.population:
             yield f"num_elites={self.num_elites}: at most population={self.population}"
         if learned and self.init_random_steps is not None and self.init_random_steps >= self.total_steps:
             yield (f"init_random_steps={self.init_random_steps}: at least total_steps={self.total_steps}, so the "
                    f"planner would never act")
-        yield from episode_budget_problems(self.env, self.total_steps)  # nothing for a dm_control task
+        yield from episode_budget_problems(self.env, self.total_steps, self.action_repeat)
         layers = None if self.hidden_sizes is None else len(self.hidden_sizes) + 1
         if learned and isinstance(self.weight_decay, list) and layers is not None and len(self.weight_decay) != layers:
             yield (f"weight_decay={self.weight_decay}: one value, or one per layer ({layers} for hidden_sizes="
                    f"{self.hidden_sizes})")
 
 
-def make_task(cfg: ShootingSettings, seed: int, device: torch.device) -> tuple[EnvBase, object]:
-    """The real env and its suite definition (``None`` for a dm_control task: no analytic reward here)."""
-    if cfg.env.startswith("dmc/"):
-        env = dm_control_env(cfg.env, action_repeat=cfg.action_repeat, seed=seed, device=device)
-        return add_noise(env, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, seed=seed), None
-    env = make_env(cfg.env, seed=seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device,
-                   termination_grace=cfg.termination_grace, grace_rule=cfg.grace_rule)
-    return env, env_spec(cfg.env)
+def termination_of(task: Task):
+    """The env's termination function (None: none known); a suite env that never terminates has its all-False one."""
+    if task.termination is None and task.definition is not None:
+        return TerminationFunction(task.definition)
+    return task.termination
+
+
+def make_real_env(cfg: ShootingSettings, task: Task, seed: int, device: torch.device) -> EnvBase:
+    """The real env: the suite's with its termination grace, any other with its action repeat (dm_control's)."""
+    options = ({"termination_grace": cfg.termination_grace, "grace_rule": cfg.grace_rule} if task.kind == "suite"
+               else {"action_repeat": cfg.action_repeat})
+    return task.make(seed=seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device, **options)
 
 
 def make_optimizer(cfg: ShootingSettings) -> CEMOptimizer | RandomShootingOptimizer:
@@ -165,7 +177,9 @@ def schedule(cfg: ShootingSettings, total_steps: int) -> Plan:
     if cfg.algorithm in GROUND_TRUTH_BUDGET:
         return Plan(GROUND_TRUTH_BUDGET[cfg.algorithm], run_batches(total_steps, 0, cfg.frames_per_batch),
                     checkpoint_every=cfg.checkpoint_every)
-    random_steps, fpb, horizon = cfg.init_random_steps, cfg.frames_per_batch, env_spec(cfg.env).horizon
+    random_steps, fpb = cfg.init_random_steps, cfg.frames_per_batch
+    # an env without a fixed episode length: a batch's first episode is counted as the whole batch (an upper bound)
+    horizon = get_task(cfg.env).episode_horizon(cfg.action_repeat) or fpb
     batches = run_batches(total_steps, random_steps, fpb)
 
     def added(i, start, end):  # train_on=first_episode (POPLIN): the first episode of each batch after the random one
@@ -184,9 +198,10 @@ def train(cfg: ShootingSettings) -> RunResults:
     device = torch.device(cfg.device)
 
     # the real env; InitTracker marks episode starts so the planner drops those rows' warm start
-    env, definition = make_task(cfg, env_seed, device)
+    task = get_task(cfg.env)
+    env = make_real_env(cfg, task, env_seed, device)
     env = env.append_transform(InitTracker()) if isinstance(env, TransformedEnv) else TransformedEnv(env, InitTracker())
-    learn_reward = cfg.reward == "learned" or (cfg.reward == "auto" and definition is None)
+    learn_reward = cfg.reward == "learned" or (cfg.reward == "auto" and task.reward is None)
 
     # dynamics: an ensemble refit on the replay buffer after every batch, or the true simulator
     learned = cfg.model != "ground_truth"
@@ -206,14 +221,13 @@ def train(cfg: ShootingSettings) -> RunResults:
         )
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
     else:
-        model = ground_truth_dynamics(cfg.env, protocol=cfg.gt_protocol or "per_transition")
+        model = ground_truth_dynamics(task.name, protocol=cfg.gt_protocol or "per_transition")  # a suite env
         if isinstance(model.simulator, MujocoSimulator) and device.type != "cpu":
             raise ValueError("the MuJoCo ground-truth model runs on the CPU: use device=cpu")
 
     # the planner: imagined returns of candidate action sequences, the env's reward and termination
-    imagined = ImaginedEnv(
-        model, env=env, reward=None if learn_reward else RewardFunction(definition),
-        termination=None if definition is None else TerminationFunction(definition),
+    imagined = ModelEnv(
+        model, env=env, reward=None if learn_reward else task.reward, termination=termination_of(task),
         termination_handling=cfg.termination, termination_penalty=cfg.termination_penalty,
         reward_observation=cfg.reward_observation, autocast=cfg.autocast, device=device,
     )

@@ -1,4 +1,5 @@
-"""SLBO on the MBBL suite: TRPO on imagined rollouts of a model trained with a multi-step loss, in stages.
+"""SLBO on any env with a reward function and a horizon (an MBBL suite env, or a name registered with both): TRPO
+on imagined rollouts of a model trained with a multi-step loss, in stages.
 
 Stochastic Lower Bound Optimization, Luo et al. 2019, https://arxiv.org/abs/1807.03858, as mbbl-slbo ran it
 for the benchmark. Each stage:
@@ -13,6 +14,10 @@ for the benchmark. Each stage:
 4. evaluate the stochastic policy (no OU noise) on the real env: the metric.
 
     python recipes/slbo/slbo.py env=Pendulum seed=0
+
+SLBO's multi-step loss fits the dynamics only, so imagination needs the env's reward: a ``gym:`` or ``dmc:`` env
+(no reward function) is refused; register it with ``reward=`` and ``horizon=`` (``torchrl_mbrl.envs.register_env``).
+Off the suite, imagined rollouts start from observations of the env's own resets.
 
 Logs ``eval/episode_return``, ``train/episode_return`` (the noisy collection), ``imagined/return``,
 ``train/kl``, ``model/*``, ``data/rejected_transitions`` and ``imagined/rejected_rollouts`` (real transitions
@@ -31,7 +36,9 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import ValueEstimators
 
-from torchrl_mbrl.collectors import ImaginedCollector, InitialStateSampler, drop_nonfinite_rollouts
+from torchrl_mbrl.collectors import EnvResetSampler, ImaginedCollector, InitialStateSampler, drop_nonfinite_rollouts
+from torchrl_mbrl.envs import Task, get_task
+from torchrl_mbrl.envs import ModelEnv
 from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import (
     EnsembleWorldModel, OrnsteinUhlenbeckNoise, RunningMoments, gaussian_actor, value_network,
@@ -42,7 +49,7 @@ from torchrl_mbrl.recipe import DynaSettings, options, recipe_main, setting
 from torchrl_mbrl.recipe.footprint import Plan, run_batches
 from torchrl_mbrl.record import METRIC_STREAMS, Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, imagined_env, make_env
+from torchrl_mbrl.suite import imagined_env  # registers the suite's names with get_task
 from torchrl_mbrl.trainers import DynamicsTrainer, drop_nonfinite
 
 log = logging.getLogger(__name__)
@@ -53,7 +60,6 @@ class SLBOSettings(DynaSettings):
     """The keys of ``config.yaml``: their types, ranges and choices (the values are the YAML's); the policy's and
     TRPO's are :class:`~torchrl_mbrl.recipe.DynaSettings`."""
 
-    env: str = setting(choices=ENV_NAMES)
     stage_steps: int = setting(ge=1)
     ou_theta: float = setting(ge=0)
     ou_sigma: float = setting(ge=0)
@@ -81,7 +87,9 @@ class SLBOSettings(DynaSettings):
 
     def relations(self):
         yield from super().relations()
-        horizon = env_spec(self.env).horizon if self.env in ENV_NAMES else None
+        task = get_task(self.env)
+        yield from task_problems(task)
+        horizon = task.horizon
         if horizon is not None and self.imagined_steps < horizon:
             yield f"imagined_steps={self.imagined_steps}: at least one rollout of the horizon ({horizon} for {self.env})"
         if self.metric_stream == "eval" and self.eval_steps < (horizon or 1):
@@ -92,6 +100,18 @@ class SLBOSettings(DynaSettings):
         if self.multi_step >= first:  # a window of k steps needs k + 1 transitions
             yield (f"multi_step={self.multi_step}: at most {first - 1}, as the first model fit has the {first} "
                    f"transitions of the first stage (stage_steps={self.stage_steps})")
+
+
+def task_problems(task: Task):
+    """SLBO's refusals of an env: one without a reward function (the multi-step loss learns no reward) or without
+    a horizon (the imagined rollouts have its length)."""
+    if task.reward is None:
+        yield (f"env={task.name!r}: SLBO's multi-step model loss fits the dynamics only and cannot learn a reward, and "
+               "this env has no reward function; register it with reward=reward(observation, action, next_observation) "
+               "(torchrl_mbrl.envs.register_env), or run ME-TRPO or MB-MPO, which learn the reward")
+    if task.horizon is None:
+        yield (f"env={task.name!r}: SLBO imagines rollouts of the env's horizon, and this env has none (unbounded "
+               "episodes); register it with horizon=... (torchrl_mbrl.envs.register_env)")
 
 
 # ---- the harness's view of this recipe: its name, its row in the paper, its schedule ----------------------------
@@ -112,14 +132,14 @@ def train(cfg: SLBOSettings) -> RunResults:
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
 
-    env = make_env(cfg.env, seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
-    eval_env = make_env(cfg.env, seed=eval_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
-    spec = env_spec(cfg.env)
-    horizon = spec.horizon
+    task = get_task(cfg.env)
+    env = task.make(seed=env_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
+    eval_env = task.make(seed=eval_seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
+    horizon = task.horizon
 
     # the model: one MLP, the multi-step loss on windows of the stored transitions, one optimiser throughout
     model = EnsembleWorldModel(
-        spec.observation_dim, spec.action_dim, num_members=1, hidden_sizes=tuple(cfg.hidden_sizes),
+        task.observation_dim, task.action_dim, num_members=1, hidden_sizes=tuple(cfg.hidden_sizes),
         activation=cfg.activation, weight_decay=cfg.model_weight_decay,
     ).to(device)
     trainer = DynamicsTrainer(
@@ -131,20 +151,26 @@ def train(cfg: SLBOSettings) -> RunResults:
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
 
     # the policy and value function share one cumulative observation whitener
-    moments = RunningMoments(spec.observation_dim).to(device)
-    actor = gaussian_actor(spec.observation_dim, spec.action_dim, hidden_sizes=tuple(cfg.policy_hidden_sizes),
+    moments = RunningMoments(task.observation_dim).to(device)
+    actor = gaussian_actor(task.observation_dim, task.action_dim, hidden_sizes=tuple(cfg.policy_hidden_sizes),
                            activation=cfg.policy_activation, init_log_std=cfg.init_log_std, whitener=moments).to(device)
-    critic = value_network(spec.observation_dim, hidden_sizes=tuple(cfg.value_hidden_sizes), activation="tanh",
+    critic = value_network(task.observation_dim, hidden_sizes=tuple(cfg.value_hidden_sizes), activation="tanh",
                            whitener=moments).to(device)
     loss = TRPOLoss(actor, critic, **options(cfg, TRPOLoss))
     loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
     optim_critic = torch.optim.Adam(critic.parameters(), lr=cfg.value_lr)
-    noise = OrnsteinUhlenbeckNoise(spec.action_dim, theta=cfg.ou_theta, sigma=cfg.ou_sigma, seed=noise_seed).to(device)
+    noise = OrnsteinUhlenbeckNoise(task.action_dim, theta=cfg.ou_theta, sigma=cfg.ou_sigma, seed=noise_seed).to(device)
 
-    imagined = imagined_env(model, cfg.env, termination_handling="ignore", seed=imagination_seed, device=device)
+    if task.definition is not None:  # the suite's reward, termination and specs
+        imagined = imagined_env(model, cfg.env, termination_handling="ignore", seed=imagination_seed, device=device)
+        starts = InitialStateSampler(task.definition, seed=start_seed)
+    else:  # the registered reward and termination, the real env's specs, starts from the env's resets
+        imagined = ModelEnv(model, reward=task.reward, termination=task.termination, env=env,
+                            termination_handling="ignore", seed=imagination_seed, device=device)
+        starts = EnvResetSampler(task.make(seed=start_seed, device=device))
     source = ImaginedCollector(
         imagined, actor, num_rollouts=max(1, cfg.imagined_steps // horizon), horizon=horizon,
-        start_sampler=InitialStateSampler(spec, seed=start_seed), member_mode="model", seed=imagination_seed,
+        start_sampler=starts, member_mode="model", seed=imagination_seed,
         compile=cfg.compile_imagination,
     )
 

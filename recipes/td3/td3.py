@@ -1,8 +1,13 @@
-"""TD3 on the MBBL suite: TorchRL's TD3Loss, Collector and replay buffer.
+"""TD3 on any env (an MBBL suite env, ``gym:<id>``, ``dmc:<domain>-<task>``, a registered name): TorchRL's TD3Loss,
+Collector and replay buffer.
 
 Twin Delayed DDPG, Fujimoto et al. 2018, https://arxiv.org/abs/1802.09477.
 
     python recipes/td3/td3.py env=Pendulum seed=0 total_steps=200000
+    python recipes/td3/td3.py env=gym:InvertedPendulum-v5 total_steps=20000
+
+The actor's tanh output is mapped onto the env's action bounds (the suite's are [-1, 1]: no map); the exploration,
+target-policy and clip noise are in the env's action units.
 
 Logs ``train/episode_return`` (and ``train/loss_*``, ``time/updates_per_s``, and ``data/rejected_transitions``:
 transitions with a NaN or inf kept out of the buffer) against env steps; writes ``run_dir/results.json``; checkpoints every ``checkpoint_every`` steps.
@@ -17,15 +22,17 @@ from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import AdditiveGaussianModule
+from torchrl.envs import EnvBase
 from torchrl.objectives import SoftUpdate, TD3Loss
 
+from torchrl_mbrl.envs import Task, action_bounds, get_task, rescales_actions
 from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import deterministic_actor, q_network
 from torchrl_mbrl.recipe import OffPolicySettings, recipe_main, setting
 from torchrl_mbrl.recipe.footprint import Plan, replay_plan
 from torchrl_mbrl.record import Run, RunResults
 from torchrl_mbrl.seeding import spawn_seeds
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, make_env
+from torchrl_mbrl.suite import episode_budget_problems  # registers the suite's names with get_task
 from torchrl_mbrl.trainers import drop_nonfinite
 
 log = logging.getLogger(__name__)
@@ -36,7 +43,6 @@ class TD3Settings(OffPolicySettings):
     """The keys of ``config.yaml``: their types and ranges (the values are the YAML's); the shared ones are
     :class:`~torchrl_mbrl.recipe.OffPolicySettings`."""
 
-    env: str = setting(choices=ENV_NAMES)
     exploration_noise: float = setting(ge=0)
     policy_noise: float = setting(ge=0)
     noise_clip: float = setting(ge=0)
@@ -58,18 +64,43 @@ def schedule(cfg: TD3Settings, total_steps: int) -> Plan:
                        random_steps=cfg.init_random_steps, checkpoint_every=cfg.checkpoint_every)
 
 
+def make_env(task: Task, **kwargs) -> EnvBase:
+    """The real env (``task.make``'s keywords): one function builds the training and the evaluation env."""
+    return task.make(**kwargs)
+
+
+class ToBounds(torch.nn.Module):
+    """``[-1, 1] -> [low, high]``, affine per dimension.
+
+    Examples:
+        >>> ToBounds(torch.tensor([-2.0]), torch.tensor([2.0]))(torch.tensor([[-1.0], [0.5]])).flatten().tolist()
+        [-2.0, 1.0]
+    """
+
+    def __init__(self, low: torch.Tensor | float, high: torch.Tensor | float):
+        super().__init__()
+        low, high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
+        self.register_buffer("low", low.clone())
+        self.register_buffer("half_range", (high - low) / 2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.low + (x + 1) * self.half_range
+
+
 def train(cfg: TD3Settings) -> RunResults:
     run = Run.from_config(cfg.to_dict(), algorithm="td3")
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
 
-    env = make_env(cfg.env, seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
-    eval_env = make_env(cfg.env, seed=spawn_seeds(cfg.seed, 3)[2], obs_noise=cfg.obs_noise,
+    task = get_task(cfg.env)
+    env = make_env(task, seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
+    eval_env = make_env(task, seed=spawn_seeds(cfg.seed, 3)[2], obs_noise=cfg.obs_noise,
                         action_noise=cfg.action_noise, device=device)  # its own initial states, as rlkit's
-    spec = env_spec(cfg.env)
     sizes = dict(hidden_sizes=tuple(cfg.hidden_sizes), activation=cfg.activation)
-    actor = deterministic_actor(spec.observation_dim, spec.action_dim, **sizes).to(device)
-    qvalue = q_network(spec.observation_dim, spec.action_dim, **sizes).to(device)
+    actor = deterministic_actor(task.observation_dim, task.action_dim, **sizes).to(device)
+    if rescales_actions(env):  # tanh's [-1, 1] onto the env's bounds
+        actor.module.append(ToBounds(*action_bounds(env)).to(device))
+    qvalue = q_network(task.observation_dim, task.action_dim, **sizes).to(device)
     # constant exploration noise N(0, sigma^2), clipped to the action bounds
     noise = AdditiveGaussianModule(
         env.action_spec, sigma_init=cfg.exploration_noise, sigma_end=cfg.exploration_noise, safe=True, device=device

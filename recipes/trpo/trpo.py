@@ -1,10 +1,11 @@
-"""TRPO on the MBBL suite: torchrl_mbrl's TRPOLoss (natural gradient, line search) with TorchRL's GAE.
+"""TRPO on any env (an MBBL suite env, ``gym:<id>``, ``dmc:<domain>-<task>``, a registered name): torchrl_mbrl's TRPOLoss (natural gradient, line search) with TorchRL's GAE.
 
 Trust Region Policy Optimization, Schulman et al. 2015, https://arxiv.org/abs/1502.05477, as MBBL ran it.
 Each batch of 2000 env steps: GAE advantages (no bootstrap at episode ends), one natural-gradient actor step
 within ``max_kl``, then 20 full-batch Adam steps of the value network on the GAE targets. Both networks see
 observations whitened with cumulative stats (updated after each batch). The Gaussian sample goes to the env
-unclipped (the control cost sees the raw action); ``clip_actions=true`` clips it to [-1, 1] first.
+unclipped (the control cost sees the raw action); ``clip_actions=true`` clips it to the env's action bounds
+first ([-1, 1] on the suite).
 
     python recipes/trpo/trpo.py env=CartPole seed=0 total_steps=200000
 
@@ -19,16 +20,17 @@ from dataclasses import dataclass
 
 import torch
 from torchrl.collectors import Collector
-from torchrl.envs import ClipTransform, TransformedEnv
+from torchrl.envs import EnvBase
 from torchrl.objectives import ValueEstimators
 
+from torchrl_mbrl.envs import Task, clip_actions, get_task
 from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.modules import RunningMoments, gaussian_actor, value_network
 from torchrl_mbrl.objectives import TRPOLoss
 from torchrl_mbrl.recipe import OnPolicySettings, options, recipe_main, setting
 from torchrl_mbrl.recipe.footprint import Plan, run_batches
 from torchrl_mbrl.record import Run, RunResults
-from torchrl_mbrl.suite import ENV_NAMES, env_spec, episode_budget_problems, make_env
+from torchrl_mbrl.suite import episode_budget_problems  # registers the suite's names with get_task
 from torchrl_mbrl.trainers import drop_nonfinite, estimate_advantages
 
 
@@ -37,7 +39,6 @@ class TRPOSettings(OnPolicySettings):
     """The keys of ``config.yaml``: their types and ranges (the values are the YAML's); the shared ones are
     :class:`~torchrl_mbrl.recipe.OnPolicySettings`."""
 
-    env: str = setting(choices=ENV_NAMES)
     max_kl: float = setting(gt=0)
     damping: float = setting(ge=0)
     cg_iters: int = setting(ge=1)
@@ -60,21 +61,27 @@ def schedule(cfg: TRPOSettings, total_steps: int) -> Plan:
                 checkpoint_every=cfg.checkpoint_every)
 
 
+def make_env(task: Task, **kwargs) -> EnvBase:
+    """The real env (``task.make``'s keywords): one function builds the training and the evaluation env."""
+    return task.make(**kwargs)
+
+
+
 def train(cfg: TRPOSettings) -> RunResults:
     run = Run.from_config(cfg.to_dict(), algorithm="trpo")
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
 
     # env: raw Gaussian actions, as MBBL's (optionally clipped)
-    env = make_env(cfg.env, seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
-    if cfg.clip_actions:
-        env = TransformedEnv(env, ClipTransform(in_keys_inv=["action"], out_keys_inv=["action"], low=-1.0, high=1.0))
-    spec = env_spec(cfg.env)
-    moments = RunningMoments(spec.observation_dim).to(device)  # one whitener in front of both networks
+    task = get_task(cfg.env)
+    env = make_env(task, seed=cfg.seed, obs_noise=cfg.obs_noise, action_noise=cfg.action_noise, device=device)
+    if cfg.clip_actions:  # to the spec's bounds; [-1, 1] (the suite's) as plain floats, as checkpoints hold them
+        env = clip_actions(env)
+    moments = RunningMoments(task.observation_dim).to(device)  # one whitener in front of both networks
     sizes = dict(hidden_sizes=tuple(cfg.hidden_sizes), activation=cfg.activation,
                  whitener=moments if cfg.observation_norm else None)
-    actor = gaussian_actor(spec.observation_dim, spec.action_dim, init_log_std=cfg.init_log_std, **sizes).to(device)
-    critic = value_network(spec.observation_dim, **sizes).to(device)
+    actor = gaussian_actor(task.observation_dim, task.action_dim, init_log_std=cfg.init_log_std, **sizes).to(device)
+    critic = value_network(task.observation_dim, **sizes).to(device)
 
     loss = TRPOLoss(actor, critic, **options(cfg, TRPOLoss))
     loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)

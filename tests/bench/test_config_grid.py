@@ -33,7 +33,14 @@ def test_config_file_then_command_line(tmp_path):
     [
         (["algoz=[sac]"], "unknown sweep setting.*algoz.*valid: name, algos"),
         (["algos=[pets]"], "unknown algorithm 'pets'; valid .*pets_cem.*sac"),
-        (["envs=[Cheetah]"], "unknown env 'Cheetah'; valid: Pendulum.*Humanoid-ET"),
+        (["envs=[Cheetah]"], r"unknown env 'Cheetah'.*expected a suite env \(Pendulum, ...\), gym:<id>, dmc:<domain>"),
+        (["envs=[gym:Pendulum-v9]"], r"unknown Gymnasium id 'Pendulum-v9' in 'gym:Pendulum-v9'.*gym:Pendulum-v1"),
+        (["envs=[dmc:cartpole-flyaway]"], r"cartpole-flyaway"),
+        (["envs=[gym/Pendulum-v1]"], r"unknown env 'gym/Pendulum-v1' \(did you mean 'gym:Pendulum-v1'\?\)"),
+        (["envs=[3]"], r"envs holds 3, not an env string; valid: a suite env"),
+        (["algos=[pets_cem]", "schemes=[A,B]", "envs=[gym:Hopper-v5]"],
+         r"env 'gym:Hopper-v5' with schemes \['A', 'B'\]: early-termination schemes exist only for the suite's envs "
+         r"with an -ET pair \(Ant, Walker2D, Hopper, SlimHumanoid, Humanoid\); run it in a sweep without schemes"),
         (["seeds=0"], "seeds must be a count >= 1"),
         (["seeds=[1,1]"], "distinct seeds"),
         (["seeds=true"], "seeds must be a count >= 1 or a list of distinct seeds >= 0, got True"),

@@ -10,6 +10,7 @@ import pytest
 from torchrl_mbrl.bench import config as bench_config
 from torchrl_mbrl.bench.config import RECIPES_DIR_VARIABLE, find_recipes, find_recipes_dir
 from torchrl_mbrl.bench.report import paper_results
+from torchrl_mbrl.recipe import ConfigError
 from torchrl_mbrl.recipe.footprint import Plan, cut_batches, run_batches, stored_rows
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -37,6 +38,24 @@ def test_every_recipes_plan_cuts_its_whole_run_into_batches(algo):
             assert len(plan.fit_rows) == len(plan.batches) - plan.skips_last_round, algo
             for (rows, newest), (start, end) in zip(plan.fit_rows, plan.batches):  # never more rows than steps
                 assert 0 < rows <= end and (newest is None or 0 < newest <= min(rows, end - start)), algo
+
+
+@pytest.mark.parametrize("env", ["gym:Pendulum-v1", "dmc:cartpole-swingup"])
+def test_every_recipe_plans_a_run_beyond_the_suite_or_refuses_the_env_in_one_line(env):
+    """On an env of no suite (its horizon from the Task), a recipe's plan cuts the whole run; a recipe that cannot
+    run there says so, naming the env, before any plan."""
+    planned = []
+    for algo, recipe in RECIPES.items():
+        try:
+            plan = recipe.plan(recipe.settings([f"env={env}", f"total_steps={FULL}", "progress=false"]), FULL)
+        except ConfigError as exc:
+            assert exc.problems and all("\n" not in p and env in p for p in exc.problems), (algo, exc.problems)
+            continue
+        starts, ends = zip(*plan.batches)
+        assert starts[0] == 0 and ends[-1] == FULL and starts[1:] == ends[:-1], (algo, env)
+        assert 0 < plan.budget and max(plan.acting_from, plan.rounds_from, plan.fixed_until) <= FULL, (algo, env)
+        planned.append(algo)
+    assert {"pets_cem", "sac", "ppo"} <= set(planned), planned
 
 
 def test_the_plans_match_the_schedules_worked_out_by_hand():

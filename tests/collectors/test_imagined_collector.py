@@ -13,7 +13,7 @@ from torchrl.objectives.value import GAE
 
 from torchrl_mbrl.collectors import BufferStartSampler, ImaginedCollector, InitialStateSampler
 from torchrl_mbrl.collectors.imagined import drop_nonfinite_rollouts
-from torchrl_mbrl.envs import ImaginedEnv
+from torchrl_mbrl.envs import ModelEnv
 from torchrl_mbrl.finite import NonFiniteError
 from torchrl_mbrl.modules import EnsembleWorldModel, LinearFeatureBaseline, gaussian_actor, value_network
 from torchrl_mbrl.objectives import TRPOLoss
@@ -184,8 +184,8 @@ def test_gae_and_trpo_consume_the_batches_unchanged():
 
 
 def _nan_in_row_at_call(row: int, call: int):
-    """``ImaginedEnv._predict`` whose ``call``-th call (1-based) predicts a NaN in entry 0 of row ``row``."""
-    predict, calls = ImaginedEnv._predict, []
+    """``ModelEnv._predict`` whose ``call``-th call (1-based) predicts a NaN in entry 0 of row ``row``."""
+    predict, calls = ModelEnv._predict, []
 
     def faulty(self, obs, action, members, generator):
         next_obs, reward = predict(self, obs, action, members, generator)
@@ -200,7 +200,7 @@ def _nan_in_row_at_call(row: int, call: int):
 
 def test_a_rollout_with_a_nan_step_is_dropped_whole(monkeypatch):
     clean = _source(n=6, horizon=9).rollout()
-    monkeypatch.setattr(ImaginedEnv, "_predict", _nan_in_row_at_call(row=4, call=3))
+    monkeypatch.setattr(ModelEnv, "_predict", _nan_in_row_at_call(row=4, call=3))
     batch = _source(n=6, horizon=9).rollout()
     # the NaN carries on along its row (the next steps start from it), and only there
     assert batch["next", "observation"][4, 2:].isnan().any(-1).all() and batch["next", "reward"][4, 3:].isnan().all()

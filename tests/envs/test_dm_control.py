@@ -6,7 +6,7 @@ import torch
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_mbrl.envs import env_state_dict, load_env_state_dict
-from torchrl_mbrl.envs.dm_control import dm_control_env
+from torchrl_mbrl.envs.dm_control import dm_control_env, dm_control_step_limit, parse_dm_control_name
 
 
 def test_specs_and_action_repeat():
@@ -18,10 +18,18 @@ def test_specs_and_action_repeat():
 
 
 def test_unknown_tasks_and_bad_repeats_are_named():
-    with pytest.raises(ValueError, match="unknown dm_control task 'cartpole-swingupp'; valid .*cartpole-swingup"):
+    with pytest.raises(ValueError, match=r"unknown dm_control task 'cartpole-swingupp' \(did you mean dmc:cartpole-swingup, "
+                                         r".*\); valid \(as dmc:<domain>-<task>\): .*cartpole-swingup"):
         dm_control_env("cartpole-swingupp")
     with pytest.raises(ValueError, match="action_repeat must be a positive integer, got 0"):
         dm_control_env("cartpole-swingup", action_repeat=0)
+
+
+def test_names_take_either_prefix_and_the_step_limit_is_the_tasks():
+    assert parse_dm_control_name("dmc:cartpole-swingup") == parse_dm_control_name("dmc/cartpole-swingup") == (
+        "cartpole", "swingup")
+    assert dm_control_step_limit("cartpole", "swingup") == 1000
+    assert dm_control_step_limit("lqr", "lqr_2_1") is None  # no time limit
 
 
 def test_the_task_rng_checkpoints_at_an_episode_start():

@@ -1,4 +1,4 @@
-"""ImaginedEnv: specs, rollouts on learned and true dynamics, termination schemes, the fast path, gradients."""
+"""ModelEnv: specs, rollouts on learned and true dynamics, termination schemes, the fast path, gradients."""
 from __future__ import annotations
 
 import pytest
@@ -23,12 +23,14 @@ def _start(obs: torch.Tensor) -> TensorDict:
 
 @pytest.mark.parametrize("name", ENV_NAMES)
 def test_check_env_specs_learned(name):
-    check_env_specs(imagined_env(_model(name, propagation="fixed_model"), name, termination_handling="mask"))
+    starts = torch.randn(8, env_spec(name).observation_dim)
+    check_env_specs(imagined_env(_model(name, propagation="fixed_model"), name, termination_handling="mask",
+                                 start_observations=starts))
 
 
 @pytest.mark.parametrize("name", ["Pendulum", "HalfCheetah", "Hopper-ET"])
 def test_check_env_specs_ground_truth(name):
-    check_env_specs(imagined_env(ground_truth_dynamics(name), name))
+    check_env_specs(imagined_env(ground_truth_dynamics(name), name, start_observations=make_env(name, seed=0).reset()["observation"]))
 
 
 @pytest.mark.parametrize("propagation", ["expectation", "fixed_model", "random_model", "distribution"])
@@ -117,7 +119,7 @@ def test_termination_schemes(termination):
 
 def test_gradients_flow_to_model_and_policy():
     model = _model("HalfCheetah", probabilistic=True, propagation="fixed_model")
-    env = imagined_env(model, "HalfCheetah")
+    env = imagined_env(model, "HalfCheetah", differentiable=True)
     policy_net = torch.nn.Sequential(torch.nn.Linear(17, 6), torch.nn.Tanh())
     policy = TensorDictModule(policy_net, in_keys=["observation"], out_keys=["action"])
     td = env.rollout(5, policy, auto_reset=False, tensordict=env.reset(_start(torch.randn(8, 17))))
@@ -128,6 +130,21 @@ def test_gradients_flow_to_model_and_policy():
     actions = torch.zeros(8, 5, 6, requires_grad=True)
     env.imagine(torch.randn(8, 17), actions).sum().backward()
     assert actions.grad.abs().sum() > 0
+
+
+def test_rollouts_are_detached_by_default():
+    """The default env builds no graph (policy, model, reward): its rollouts can go into a replay buffer."""
+    model = _model("HalfCheetah", probabilistic=True, propagation="fixed_model")
+    env = imagined_env(model, "HalfCheetah")
+    assert not env.differentiable
+    policy = TensorDictModule(torch.nn.Linear(17, 6), in_keys=["observation"], out_keys=["action"])
+    td = env.rollout(3, policy, auto_reset=False, tensordict=env.reset(_start(torch.randn(4, 17))))
+    assert not any(v.requires_grad for v in td.values(True, True))
+    stepped = env.step(env.reset(_start(torch.randn(4, 17))).set("action", torch.zeros(4, 6, requires_grad=True)))
+    assert not stepped["next", "observation"].requires_grad
+    actions = torch.zeros(4, 3, 6, requires_grad=True)
+    assert not env.imagine(torch.randn(4, 17), actions).requires_grad
+    assert torch.is_grad_enabled()  # the caller's grad mode is left as it was
 
 
 def test_argument_less_resets_draw_from_the_start_pool():
@@ -156,7 +173,7 @@ def _pendulum_specs():
 
 
 def test_generic_env_takes_a_callable_reward_and_termination():
-    from torchrl_mbrl.envs import ImaginedEnv
+    from torchrl_mbrl.envs.imagined import ModelEnv
 
     model = ground_truth_dynamics("Pendulum")
     seen = {}
@@ -165,8 +182,8 @@ def test_generic_env_takes_a_callable_reward_and_termination():
         seen["shapes"] = (obs.shape, action.shape, next_obs.shape)
         return next_obs[..., 0] - action[..., 0] ** 2
 
-    env = ImaginedEnv(model, reward=reward, termination=lambda next_obs: next_obs[..., 2] > 0.5,
-                      termination_handling="mask", **_pendulum_specs())
+    env = ModelEnv(model, reward=reward, termination=lambda next_obs: next_obs[..., 2] > 0.5,
+                      termination_handling="mask", start_observations=torch.randn(4, 3), **_pendulum_specs())
     check_env_specs(env)
     obs, actions = torch.tensor([[1.0, 0.0, 0.0]]).expand(6, 3), torch.rand(6, 5, 1) * 2 - 1
     returns, traj = env.imagine(obs, actions, return_trajectory=True)
@@ -179,37 +196,37 @@ def test_generic_env_takes_a_callable_reward_and_termination():
 
 
 def test_generic_env_takes_a_tensordict_module_reward_over_the_next_observation():
-    from torchrl_mbrl.envs import ImaginedEnv
+    from torchrl_mbrl.envs.imagined import ModelEnv
 
     module = TensorDictModule(lambda nxt, act: nxt[..., :1] - act, in_keys=[("next", "observation"), "action"], out_keys=["r"])
-    env = ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=module, **_pendulum_specs())
+    env = ModelEnv(ground_truth_dynamics("Pendulum"), reward=module, **_pendulum_specs())
     td = env.rollout(4, auto_reset=False, tensordict=env.reset(_start(torch.tensor([[0.0, 1.0, 0.0]]).expand(3, 3))))
     torch.testing.assert_close(td["next", "reward"], td["next", "observation"][..., :1] - td["action"])
     with pytest.raises(ValueError, match="reads \\['state'\\]"):
-        ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=TensorDictModule(lambda s: s, ["state"], ["r"]), **_pendulum_specs())
+        ModelEnv(ground_truth_dynamics("Pendulum"), reward=TensorDictModule(lambda s: s, ["state"], ["r"]), **_pendulum_specs())
 
 
 def test_generic_env_copies_specs_from_a_real_env_and_demands_them():
     from torchrl.envs import GymEnv
 
-    from torchrl_mbrl.envs import ImaginedEnv
+    from torchrl_mbrl.envs.imagined import ModelEnv
 
     gym = GymEnv("Pendulum-v1")
-    env = ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=lambda o, a, n: o[..., :1], env=gym)
+    env = ModelEnv(ground_truth_dynamics("Pendulum"), reward=lambda o, a, n: o[..., :1], env=gym)
     assert torch.equal(env.full_action_spec["action"].space.high, torch.tensor([2.0]))  # Pendulum-v1's torque bound
     assert env.observation_spec["observation"].shape == (3,)
     with pytest.raises(ValueError, match="needs its specs"):
-        ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=lambda o, a, n: o[..., :1])
+        ModelEnv(ground_truth_dynamics("Pendulum"), reward=lambda o, a, n: o[..., :1])
     with pytest.raises(ValueError, match="predicts no reward"):
-        ImaginedEnv(ground_truth_dynamics("Pendulum"), env=gym)
+        ModelEnv(ground_truth_dynamics("Pendulum"), env=gym)
     with pytest.raises(ValueError, match="needs a termination function"):
-        ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=lambda o, a, n: o, env=gym, termination_handling="mask")
+        ModelEnv(ground_truth_dynamics("Pendulum"), reward=lambda o, a, n: o, env=gym, termination_handling="mask")
 
 
 def test_a_learned_reward_head_drives_imagination():
     """An ensemble that learns the reward with its dynamics: imagined returns from the head match the
     analytic ones the head was trained on."""
-    from torchrl_mbrl.envs import ImaginedEnv
+    from torchrl_mbrl.envs.imagined import ModelEnv
     from torchrl_mbrl.trainers import DynamicsTrainer
 
     torch.manual_seed(0)
@@ -218,7 +235,7 @@ def test_a_learned_reward_head_drives_imagination():
     model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(64, 64), learn_reward=True)
     assert ("next", "reward") in model.out_keys and model(data[:4].clone())["next", "reward"].shape == (4, 1)
     DynamicsTrainer(model, epochs=60, batch_size=64, holdout_ratio=0.0, seed=0).fit(data)
-    learned = ImaginedEnv(model, env=env)  # reward=None: the model's head
+    learned = ModelEnv(model, env=env, start_observations=data["observation"])  # reward=None: the model's head
     analytic = imagined_env(model, "Pendulum")
     check_env_specs(learned)
     obs, actions = data["observation"][:64], torch.rand(64, 10, 1) * 2 - 1
@@ -240,11 +257,11 @@ def test_members_given_at_reset_or_to_imagine_are_used():
 
 def test_dict_in_keys_modules_are_called_through_their_tensordict():
     """A module mapping keys to keyword arguments must not be called positionally."""
-    from torchrl_mbrl.envs import ImaginedEnv
+    from torchrl_mbrl.envs.imagined import ModelEnv
 
     module = TensorDictModule(lambda action, obs: obs[..., :1] - 10 * action,  # keyword -> entry
                               in_keys={"obs": "observation", "action": "action"}, out_keys=["r"])
-    env = ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=module, **_pendulum_specs())
+    env = ModelEnv(ground_truth_dynamics("Pendulum"), reward=module, **_pendulum_specs())
     obs, act = torch.randn(5, 3), torch.rand(5, 1)
     torch.testing.assert_close(env.reward_fn(obs, act, obs), obs[..., :1] - 10 * act)
 
@@ -272,10 +289,10 @@ def test_the_env_generator_follows_the_global_seed_and_checkpoints():
 
 
 def test_a_reward_module_is_registered_with_the_env():
-    from torchrl_mbrl.envs import ImaginedEnv
+    from torchrl_mbrl.envs.imagined import ModelEnv
 
     learned = TensorDictModule(torch.nn.Bilinear(3, 1, 1), in_keys=["observation", "action"], out_keys=["r"])
-    env = ImaginedEnv(ground_truth_dynamics("Pendulum"), reward=learned, **_pendulum_specs())
+    env = ModelEnv(ground_truth_dynamics("Pendulum"), reward=learned, **_pendulum_specs())
     assert any(k.startswith("reward_module.") for k in env.state_dict())
     assert env.imagine(torch.randn(2, 3), torch.rand(2, 4, 1)).shape == (2,)
 
@@ -344,7 +361,7 @@ def test_a_model_gets_the_predict_keywords_it_declares(declared, received):
 
 
 def test_a_model_with_only_predict_is_a_dynamics_model_and_a_model_without_is_refused():
-    from torchrl_mbrl.envs.imagined import DynamicsModel, ImaginedEnv
+    from torchrl_mbrl.envs.imagined import DynamicsModel, ModelEnv
 
     class Still(torch.nn.Module):
         def predict(self, observation, action):
@@ -354,7 +371,7 @@ def test_a_model_with_only_predict_is_a_dynamics_model_and_a_model_without_is_re
     returns = imagined_env(Still(), "Pendulum").imagine(torch.zeros(2, 3), torch.zeros(2, 4, 1))
     assert returns.shape == (2,) and bool(torch.isfinite(returns).all())
     with pytest.raises(TypeError, match=r"the model must have predict\(observation, action\) \(a DynamicsModel\), got Linear"):
-        ImaginedEnv(torch.nn.Linear(3, 3), reward=lambda o, a, n: o[..., :1], **_pendulum_specs())
+        ModelEnv(torch.nn.Linear(3, 3), reward=lambda o, a, n: o[..., :1], **_pendulum_specs())
     model = _Recorder()
     model.predict_keywords = frozenset({"members", "seed"})
     with pytest.raises(ValueError, match=r"_Recorder.predict_keywords names \['seed'\]; valid: generator, members, return_reward"):
@@ -396,3 +413,81 @@ def test_the_world_model_requires_only_observation_and_action():
     members = torch.full((8,), 2)
     given = model(TensorDict(observation=obs, action=act, member_index=members, batch_size=[8]))["next", "observation"]
     torch.testing.assert_close(given, model.predict(obs, act, members=members))
+
+
+# ---- guards at the boundary: start states, dict and float64 observations, batches -----------------------------
+def test_resets_without_start_observations_draw_from_a_real_env_given_or_refuse():
+    from torchrl.data import Bounded, Unbounded
+
+    from torchrl_mbrl.envs.imagined import ModelEnv
+
+    model = ground_truth_dynamics("Pendulum")
+    reward = lambda o, a, n: o[..., :1]  # noqa: E731
+    env = ModelEnv(model, reward=reward, env=make_env("Pendulum"), start_observations=make_env("Pendulum", seed=3))
+    twin = make_env("Pendulum", seed=3)  # the same start stream
+    assert torch.equal(env.reset()["observation"], twin.reset()["observation"])
+    four = env.reset(TensorDict(batch_size=[4]))["observation"]
+    assert four.shape == (4, 3) and torch.equal(four, torch.stack([twin.reset()["observation"] for _ in range(4)]))
+    check_env_specs(env)
+    # the env the specs come from is never reset behind its user's back: without a start source, refuse
+    from torchrl.envs.utils import step_mdp
+
+    zero = lambda td: td.set("action", torch.zeros(td.batch_size + (1,)))  # noqa: E731
+    collecting, twin = make_env("Pendulum", seed=0), make_env("Pendulum", seed=0)
+    episode, twin_episode = collecting.rollout(5, zero), twin.rollout(5, zero)
+    specs_from_it = ModelEnv(model, reward=reward, env=collecting)
+    for refused in (specs_from_it, ModelEnv(model, reward=reward, observation_spec=Unbounded((3,)),
+                                            action_spec=Bounded(-1.0, 1.0, (1,)))):
+        with pytest.raises(ValueError, match=r"no start observations: pass them, env.reset\(TensorDict.*start_observations="):
+            refused.rollout(3)
+    going_on = collecting.rollout(3, zero, auto_reset=False, tensordict=step_mdp(episode[-1]))
+    twin_going_on = twin.rollout(3, zero, auto_reset=False, tensordict=step_mdp(twin_episode[-1]))
+    torch.testing.assert_close(going_on["next", "observation"], twin_going_on["next", "observation"])
+    with pytest.raises(KeyError, match="no observation 'obs'"):
+        ModelEnv(model, reward=reward, env=collecting, start_observations=make_env("Pendulum"), observation_key="obs")
+
+
+def test_dict_and_float64_observations_are_refused_with_the_fix():
+    from torchrl.data import Bounded, Composite, Unbounded
+
+    from torchrl_mbrl.envs.imagined import ModelEnv
+
+    model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(8,))
+    reward = lambda o, a, n: o[..., :1]  # noqa: E731
+    act = Bounded(-1.0, 1.0, (1,))
+    nested = Composite(position=Unbounded((2,)), velocity=Unbounded((1,)))
+    with pytest.raises(TypeError, match=r"is a dict of entries \['position', 'velocity'\].*flat_float_env\(env\) or .*CatTensors"):
+        ModelEnv(model, reward=reward, observation_spec=nested, action_spec=act)
+    with pytest.raises(TypeError, match=r"observations are torch.float64 but the model computes in torch.float32.*DoubleToFloat"):
+        ModelEnv(model, reward=reward, observation_spec=Unbounded((3,), dtype=torch.float64), action_spec=act)
+    with pytest.raises(TypeError, match=r"actions are torch.float64.*DoubleToFloat"):
+        ModelEnv(model, reward=reward, observation_spec=Unbounded((3,)), action_spec=Bounded(-1.0, 1.0, (1,), dtype=torch.float64))
+    env = ModelEnv(model, reward=reward, observation_spec=Unbounded((3,)), action_spec=act)
+    with pytest.raises(TypeError, match="float64 but the model computes in torch.float32"):
+        env.reset(_start(torch.zeros(2, 3, dtype=torch.float64)))
+    with pytest.raises(TypeError, match="float64 but the model computes in torch.float32"):
+        env.imagine(torch.zeros(2, 3, dtype=torch.float64), torch.zeros(2, 4, 1))
+
+
+def test_a_raw_dm_control_env_is_refused_with_the_fix():
+    pytest.importorskip("dm_control")
+    from torchrl.envs import DMControlEnv
+
+    from torchrl_mbrl.envs.imagined import ModelEnv
+
+    raw = DMControlEnv("cartpole", "swingup")
+    with pytest.raises(KeyError, match=r"no observation 'observation' \(its observations: \['position', 'velocity'\]\).*CatTensors"):
+        ModelEnv(EnsembleWorldModel(5, 1, hidden_sizes=(8,), learn_reward=True), env=raw)
+
+
+def test_a_random_policy_over_the_action_spec_acts_on_every_row():
+    from torchrl.envs.utils import RandomPolicy
+
+    env = imagined_env(_model("Pendulum", propagation="fixed_model"), "Pendulum")
+    start = env.reset(_start(torch.randn(4, 3)))
+    td = env.rollout(2, RandomPolicy(env.action_spec), auto_reset=False, tensordict=start)
+    assert td.batch_size == (4, 2) and td["action"].shape == (4, 2, 1)
+    assert not torch.equal(td["action"][0], td["action"][1])  # one draw per row, not one for the batch
+    one_row = TensorDictModule(lambda obs: torch.zeros(1, 1), in_keys=["observation"], out_keys=["action"])
+    with pytest.raises(RuntimeError, match=r"takes the start TensorDict's batch \(4,\): the policy must act on every row"):
+        env.rollout(2, one_row, auto_reset=False, tensordict=env.reset(_start(torch.randn(4, 3))))

@@ -152,7 +152,7 @@ def test_logvar_stays_within_its_bounds():
 
 
 def test_autocast_bfloat16_matches_float32():
-    """Precision is the caller's region (ImaginedEnv's autocast); predictions come back in the input's dtype."""
+    """Precision is the caller's region (ModelEnv's autocast); predictions come back in the input's dtype."""
     model = _model(hidden_sizes=(64, 64))
     obs, act = torch.randn(256, OBS), torch.rand(256, ACT)
     ref = model.predict(obs, act)

@@ -158,7 +158,8 @@ def test_particles_the_model_cannot_merge_are_all_evaluated():
     env = imagined_env(Opaque(), "Pendulum")
     original = env.imagine
     env.imagine = lambda obs, actions, **kw: calls.append(obs.shape) or original(obs, actions, **kw)
-    MPCPlanner(env, RandomShootingOptimizer(8), horizon=4, num_particles=6)._returns(torch.randn(2, 3), torch.rand(2, 8, 4, 1))
+    with torch.no_grad():  # as plan() calls it
+        MPCPlanner(env, RandomShootingOptimizer(8), horizon=4, num_particles=6)._returns(torch.randn(2, 3), torch.rand(2, 8, 4, 1))
     assert calls == [torch.Size([2, 8, 6, 3])]
 
 
@@ -218,11 +219,11 @@ def test_mpc_swings_up_a_plain_torchrl_gym_env():
     model and a hand-written reward module; nothing of the MBBL suite."""
     from torchrl.envs import GymEnv
 
-    from torchrl_mbrl.envs import ImaginedEnv
+    from torchrl_mbrl.envs import ModelEnv
 
     gym = GymEnv("Pendulum-v1")
     reward = TensorDictModule(pendulum_v1_cost, in_keys=["observation", "action"], out_keys=["reward"])
-    planner = MPCPlanner(ImaginedEnv(PendulumV1(), reward=reward, env=gym),
+    planner = MPCPlanner(ModelEnv(PendulumV1(), reward=reward, env=gym),
                          CEMOptimizer(population=100, num_elites=10, iterations=4), horizon=20, seed=0)
     returns = []
     for seed in (0, 1):

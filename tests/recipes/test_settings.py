@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from torchrl_mbrl.bench.config import find_recipes
+from torchrl_mbrl.envs import TASK_FORMS
 from torchrl_mbrl.recipe import ConfigError, describe_devices
 from torchrl_mbrl.suite import ENV_NAMES
 
@@ -43,8 +44,9 @@ def test_every_recipe_default_validates_on_every_env(recipe_config, algo):
           "frames_per_batch=0: expected an integer >= 1"]),
         ("ppo", ["device=gpu", "epochs=0"], [f"device='gpu': expected {describe_devices()}",
                                              "epochs=0: expected an integer >= 1"]),
-        ("trpo", ["env=Cheetah", "obs_noise=-0.1"], ["env='Cheetah': expected one of Pendulum, InvertedPendulum, "
-                                                    + ", ".join(ENV_NAMES[2:]), "obs_noise=-0.1: expected a number >= 0"]),
+        ("trpo", ["env=Cheetah", "obs_noise=-0.1"], ["env='Cheetah': unknown env 'Cheetah' (did you mean "
+                                                    f"'HalfCheetah'?); expected {TASK_FORMS}",
+                                                    "obs_noise=-0.1: expected a number >= 0"]),
         ("gt_cem", ["optimizer=newton", "logger=tensorboard"], ["logger='tensorboard': expected one of csv, wandb, none",
                                                                "optimizer='newton': expected one of cem, random_shooting"]),
         ("pets_cem", ["num_elites=600"], ["num_elites=600: at most population=500"]),

@@ -89,6 +89,7 @@ def test_the_dyna_keys_reach_trpo_loss_with_no_kl_check_as_inf():
 
 RECIPE = """
 from dataclasses import dataclass
+import torchrl_mbrl.suite  # the suite's env names (Acrobot)
 from torchrl_mbrl.recipe import RunSettings, recipe_main, setting
 
 @dataclass

@@ -294,3 +294,32 @@ def test_the_default_optimiser_is_fused_adam_and_fits_as_the_plain_one():
     assert fused.train_loss == pytest.approx(plain.train_loss, rel=1e-4)
     for a, b in zip(model.parameters(), plain_model.parameters()):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_imagined_rollouts_stored_in_a_buffer_fit_and_a_graph_is_refused():
+    """MBPO's pattern, rb.extend(env.rollout(...)) outside torch.no_grad(): the model env's detached default
+    stores plain data the next fit can use; rows that carry a graph are refused with the cause and the fix."""
+    from tensordict.nn import TensorDictModule
+
+    from torchrl_mbrl.suite import imagined_env, make_env
+    from torchrl_mbrl.envs.imagined import ModelEnv
+
+    torch.manual_seed(0)
+    real = make_env("Pendulum", seed=0)
+    data = torch.cat([real.rollout(100) for _ in range(3)])
+    model = EnsembleWorldModel(3, 1, num_members=2, hidden_sizes=(32,), propagation="fixed_model")
+    trainer = DynamicsTrainer(model, epochs=3, seed=0)
+    trainer.fit(data)
+    actor = TensorDictModule(torch.nn.Sequential(torch.nn.Linear(3, 1), torch.nn.Tanh()), ["observation"], ["action"])
+    for differentiable in (False, True):
+        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(1000))
+        buffer.extend(data)
+        env = imagined_env(model, "Pendulum", differentiable=differentiable)
+        assert isinstance(env, ModelEnv)
+        starts = env.reset(buffer.sample(32).select("observation"))
+        buffer.extend(env.rollout(5, actor, auto_reset=False, tensordict=starts).reshape(-1))
+        if not differentiable:
+            assert trainer.fit(buffer).epochs == 3
+            continue
+        with pytest.raises(ValueError, match=r"carry an autograd graph \(requires_grad\).*rb.extend\(td.detach\(\)\).*differentiable=False"):
+            trainer.fit(buffer)

@@ -1,4 +1,4 @@
-"""PPOTrainer: MBBL's PPO schedule (the learning runs are the PPO recipe's tests)."""
+"""PPOUpdater: MBBL's PPO schedule (the learning runs are the PPO recipe's tests)."""
 from __future__ import annotations
 
 import pytest
@@ -8,17 +8,17 @@ from torchrl.collectors import Collector
 from torchrl_mbrl.finite import NonFiniteError
 from torchrl_mbrl.modules import gaussian_actor, value_network
 from torchrl_mbrl.suite import make_env
-from torchrl_mbrl.trainers import PPOTrainer
+from torchrl_mbrl.trainers import PPOUpdater
 from torchrl_mbrl.trainers.ppo import estimate_advantages, tainted_steps
 
 
 def test_the_learning_rate_decays_linearly_to_zero():
     actor, critic = gaussian_actor(3, 1, hidden_sizes=(8,)), value_network(3, hidden_sizes=(8,))
-    ppo = PPOTrainer(actor, critic, lr=1e-3, lr_decay_steps=1000)
+    ppo = PPOUpdater(actor, critic, lr=1e-3, lr_decay_steps=1000)
     assert [ppo.learning_rate(s) for s in (0, 500, 1000, 5000)] == [1e-3, 5e-4, 0.0, 0.0]
-    assert PPOTrainer(actor, critic, lr=1e-3).learning_rate(10**9) == 1e-3
+    assert PPOUpdater(actor, critic, lr=1e-3).learning_rate(10**9) == 1e-3
     with pytest.raises(ValueError, match="epochs"):
-        PPOTrainer(actor, critic, epochs=0)
+        PPOUpdater(actor, critic, epochs=0)
 
 
 def batch_of(seed: int):
@@ -36,7 +36,7 @@ def test_the_policy_steps_only_in_its_own_epochs():
     for value_epochs in (1, 3):
         actor, critic, batch = batch_of(0)
         torch.manual_seed(1)
-        PPOTrainer(actor, critic, epochs=1, value_epochs=value_epochs, num_minibatches=4).update(batch, 0)
+        PPOUpdater(actor, critic, epochs=1, value_epochs=value_epochs, num_minibatches=4).update(batch, 0)
         results[value_epochs] = ([p.clone() for p in actor.parameters()], [p.clone() for p in critic.parameters()])
     (actor_a, critic_a), (actor_b, critic_b) = results[1], results[3]
     assert all(torch.equal(a, b) for a, b in zip(actor_a, actor_b))
@@ -53,7 +53,7 @@ def test_gradients_left_on_the_policy_do_not_enter_the_first_step():
             for p in (*actor.parameters(), *critic.parameters()):
                 p.grad = torch.ones_like(p)
         torch.manual_seed(1)
-        PPOTrainer(actor, critic, epochs=1, value_epochs=1, num_minibatches=2).update(batch, 0)
+        PPOUpdater(actor, critic, epochs=1, value_epochs=1, num_minibatches=2).update(batch, 0)
         policies.append([p.clone() for p in (*actor.parameters(), *critic.parameters())])
     assert all(torch.equal(a, b) for a, b in zip(*policies))
 
@@ -72,7 +72,7 @@ def test_steps_that_depend_on_a_nan_are_left_out_and_the_others_keep_their_advan
     """A NaN reward at step 250 taints the advantages of steps 200-250 (GAE sums later rewards into earlier steps
     of the same episode); the first episode and steps 251-399 keep exactly the advantages of the clean batch."""
     actor, critic, batch = two_episodes()
-    ppo = PPOTrainer(actor, critic)
+    ppo = PPOUpdater(actor, critic)
     clean, rejected = estimate_advantages(ppo.loss, batch.clone(), bootstrap_truncated=False)
     assert rejected == 0 and clean.shape == (400,)
     faulty = batch.clone()
@@ -102,7 +102,7 @@ def test_tainted_steps_follow_each_env_and_episode_of_a_batch():
 
 def test_an_update_that_leaves_a_network_nonfinite_fails_naming_it(monkeypatch):
     actor, critic, batch = batch_of(0)
-    ppo = PPOTrainer(actor, critic, epochs=1, value_epochs=1, num_minibatches=2)
+    ppo = PPOUpdater(actor, critic, epochs=1, value_epochs=1, num_minibatches=2)
     step = ppo.optim_critic.step
 
     def diverging_step(*args, **kwargs):  # as an exploding value loss would leave it

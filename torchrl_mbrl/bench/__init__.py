@@ -5,6 +5,12 @@ Command line: ``python -m torchrl_mbrl.bench run|status|report key=value ...`` (
 """
 from __future__ import annotations
 
+from torchrl_mbrl.extras import require
+
+# checked before anything imports them, so a core install hears of the harness's extra (it holds the recipes')
+for _module in ("yaml", "omegaconf", "hydra"):
+    require(_module, "bench", what="torchrl_mbrl.bench")
+
 from torchrl_mbrl.bench.config import LAUNCHERS, SCHEMES, SweepConfig, load_sweep_config, parse_overrides
 from torchrl_mbrl.bench.grid import Job, expand_grid, variant_name
 from torchrl_mbrl.bench.jobs import job_status, run_job

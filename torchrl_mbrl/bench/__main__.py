@@ -7,9 +7,11 @@
 
 ``run`` and ``status`` take the sweep settings of :class:`~torchrl_mbrl.bench.SweepConfig` as ``key=value``;
 ``report`` takes ``dir`` (the sweep folder, or several as ``[a,b]``, reported together; default ``out/name`` of
-the settings), ``to`` (default ``<dir>/report``; several folders need one), ``window`` and ``tables`` (only those
-tables, e.g. ``[overview]``). ``run`` exits with status 1 if any run failed, was interrupted or has a
-damaged ``results.json`` / ``job.json`` (named, not run; the others go on). A run whose ``results.json``
+the settings), ``to`` (default ``<dir>/report``; several folders need one), ``window``, ``tables`` (only those
+tables, e.g. ``[overview]``) and ``baselines`` (the ``random.csv`` of ``benchmarks/random_baseline.py``: a random
+policy's row in the overview). ``envs`` take any env string (a suite name, ``gym:<id>``, ``dmc:<domain>-<task>``,
+a registered name; the jobs see the modules of ``$TORCHRL_MBRL_ENVS``). ``run`` exits with status 1 if any run
+failed, was interrupted or has a damaged ``results.json`` / ``job.json`` (named, not run; the others go on). A run whose ``results.json``
 recorded other settings than the sweep now asks for (an edited sweep file) is ``stale`` in ``status``; ``run``
 moves it aside, whole, to ``<run>.stale-<n>/`` and runs it again; ``report`` lists it apart. A user error (an
 unknown setting, algorithm or env, a missing file, bad seeds) prints one line and exits with status 2; ``--help``
@@ -22,14 +24,15 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-import yaml
-
 from torchrl_mbrl.bench.config import SweepConfig, load_sweep_config, parse_overrides
 from torchrl_mbrl.bench.grid import expand_grid, resolve_job_configs
 from torchrl_mbrl.bench.jobs import describe_settings, job_status, stale_run
 from torchrl_mbrl.bench.report import write_report
 from torchrl_mbrl.bench.sweep import run_sweep
+from torchrl_mbrl.extras import require
 from torchrl_mbrl.recipe.help import dataclass_help
+
+yaml = require("yaml", "bench", what="torchrl_mbrl.bench")
 
 COMMANDS = ("run", "status", "report")
 
@@ -37,7 +40,7 @@ COMMANDS = ("run", "status", "report")
 def _report(args: list[str]) -> int:
     values = parse_overrides(args)
     base = yaml.safe_load(Path(values.pop("config")).read_text()) if "config" in values else {}
-    valid = ("dir", "to", "window", "name", "out", "tables")
+    valid = ("dir", "to", "window", "name", "out", "tables", "baselines")
     unknown = sorted(set(values) - set(valid))
     if unknown:
         raise ValueError(f"unknown report setting(s) {', '.join(unknown)}; valid: config, {', '.join(valid)}")
@@ -45,7 +48,7 @@ def _report(args: list[str]) -> int:
     dirs = values.get("dir") or settings.sweep_dir
     sweep_dir = [Path(d) for d in dirs] if isinstance(dirs, list) else Path(dirs)
     out = write_report(sweep_dir, values.get("to"), window=int(values.get("window", base.get("window", 5000))),
-                       tables=values.get("tables"))
+                       tables=values.get("tables"), baselines=values.get("baselines"))
     if not values.get("tables"):  # only the tables asked for: no report.md
         print((out / "report.md").read_text())
     print(f"report written to {out}")

@@ -21,12 +21,13 @@ from typing import Any
 
 import yaml
 
+from torchrl_mbrl.envs.tasks import TASK_FORMS, task_problem
 from torchrl_mbrl.recipe.footprint import Plan
 from torchrl_mbrl.suite import ENV_NAMES
 
 __all__ = [
-    "LAUNCHERS", "NOISE_MODES", "RECIPES_DIR_VARIABLE", "SCHEMES", "Recipe", "SweepConfig", "find_recipes",
-    "find_recipes_dir", "load_sweep_config", "parse_overrides",
+    "LAUNCHERS", "NOISE_MODES", "RECIPES_DIR_VARIABLE", "SCHEMES", "Recipe", "SweepConfig", "canonical_env",
+    "env_folder", "find_recipes", "find_recipes_dir", "load_sweep_config", "parse_overrides",
 ]
 
 LAUNCHERS = ("local", "ray", "slurm")
@@ -57,9 +58,12 @@ class SweepConfig:
     Args:
         name: the sweep's name: its folder under ``out`` and its wandb group.
         algos: recipe names (folders of ``recipes_dir``).
-        envs: suite env names; with ``schemes``, the base names of -ET envs (``Hopper`` for Hopper/Hopper-ET).
+        envs: env strings, any that :func:`torchrl_mbrl.envs.get_task` accepts (:data:`~torchrl_mbrl.envs.TASK_FORMS`):
+            suite names, ``gym:<id>``, ``dmc:<domain>-<task>`` (``dmc/`` is an alias, recorded as ``dmc:``) or a
+            registered name; with ``schemes``, the base names of the suite's -ET envs (``Hopper`` for
+            Hopper/Hopper-ET).
         seeds: a count ``n`` (seeds 0..n-1) or a list of seeds.
-        total_steps: env steps per run, one number or ``{algo: steps}``.
+        total_steps: env steps per run: one number, ``{algo: steps}``, or per env ``{algo: {env: steps}}``.
         obs_noise / action_noise: noise levels (sigma_o, sigma_a). ``noise_mode="one_at_a_time"`` (the paper's
             study) runs the clean env plus each level alone; ``"product"`` every (obs, action) pair.
         schemes: early-termination schemes (``A``-``E``, :data:`SCHEMES`), for recipes with a ``termination`` option.
@@ -82,7 +86,7 @@ class SweepConfig:
     algos: list[str] = field(default_factory=lambda: ["pets_cem"])
     envs: list[str] = field(default_factory=lambda: ["CartPole"])
     seeds: int | list[int] = 1
-    total_steps: int | dict[str, int] = 200_000
+    total_steps: int | dict[str, int | dict[str, int]] = 200_000
     obs_noise: list[float] = field(default_factory=list)
     action_noise: list[float] = field(default_factory=list)
     noise_mode: str = "one_at_a_time"
@@ -112,8 +116,10 @@ class SweepConfig:
     def seed_list(self) -> list[int]:
         return list(range(self.seeds)) if isinstance(self.seeds, int) else list(self.seeds)
 
-    def steps_for(self, algo: str) -> int:
-        return self.total_steps[algo] if isinstance(self.total_steps, dict) else self.total_steps
+    def steps_for(self, algo: str, env: str | None = None) -> int:
+        """The budget of ``algo``'s runs on ``env`` (a sweep env, before a scheme picks X or X-ET)."""
+        budget = self.total_steps[algo] if isinstance(self.total_steps, dict) else self.total_steps
+        return budget[canonical_env(env)] if isinstance(budget, dict) else budget
 
     @property
     def parallel_jobs(self) -> int:
@@ -142,10 +148,7 @@ class SweepConfig:
         for algo in self.algos:
             if algo not in recipes:
                 raise ValueError(f"unknown algorithm {algo!r}; valid (recipes in {self.recipes_dir}): {', '.join(recipes)}")
-        valid_envs = set(ENV_NAMES) | ({n.removesuffix("-ET") for n in ENV_NAMES} if self.schemes else set())
-        for env in self.envs:
-            if env not in valid_envs:
-                raise ValueError(f"unknown env {env!r}; valid: {', '.join(ENV_NAMES)}")
+        self._check_envs()
         seeds = self.seed_list if _is_int(self.seeds) or isinstance(self.seeds, list) else None
         if not seeds or not all(_is_int(s) and s >= 0 for s in seeds) or len(set(seeds)) != len(seeds):
             raise ValueError(f"seeds must be a count >= 1 or a list of distinct seeds >= 0, got {self.seeds!r}")
@@ -156,9 +159,16 @@ class SweepConfig:
         missing = [a for a in self.algos if a not in steps]
         if missing:
             raise ValueError(f"total_steps has no budget for {', '.join(missing)}")
-        bad = {a: s for a, s in steps.items() if not _is_int(s) or s < 1}
+        for algo, budget in steps.items():  # one budget, or one per env {env: steps}
+            if isinstance(budget, dict):
+                budget = steps[algo] = {canonical_env(str(e)): n for e, n in budget.items()}
+                lacking = [e for e in self.envs if e not in budget] if algo in self.algos else []
+                if lacking:
+                    raise ValueError(f"total_steps.{algo} has no budget for {', '.join(lacking)}")
+        bad = {a: s for a, s in steps.items()
+               if not (_is_int(s) and s >= 1) and not (isinstance(s, dict) and all(_is_int(n) and n >= 1 for n in s.values()))}
         if bad:
-            raise ValueError(f"total_steps must be integers >= 1, got {bad}")
+            raise ValueError(f"total_steps must be integers >= 1 (per recipe, or per recipe and env), got {bad}")
         for label, levels in (("obs_noise", self.obs_noise), ("action_noise", self.action_noise)):
             if not isinstance(levels, list) or not all(_is_number(x) and 0 <= x < float("inf") for x in levels):
                 raise ValueError(f"{label} must be a list of noise levels >= 0, got {levels!r}")
@@ -175,6 +185,30 @@ class SweepConfig:
                 raise ValueError(f"{key} must be an integer >= {0 if key == 'jobs' else 1}, got {value!r}")
         self._check_recipe_keys()
         return self
+
+    def _check_envs(self) -> None:
+        """Every env string names a task (or, with ``schemes``, a suite env with an -ET pair), the ``dmc/`` alias
+        is written ``dmc:``, and no two envs share a run folder."""
+        self.envs = [canonical_env(env) if isinstance(env, str) else env for env in self.envs]
+        for env in self.envs:
+            if not isinstance(env, str):
+                raise ValueError(f"envs holds {env!r}, not an env string; valid: {TASK_FORMS}")
+            if self.schemes:  # the schemes pair an env with its -ET twin: only the suite has such pairs
+                if env not in ENV_NAMES and f"{env}-ET" not in ENV_NAMES:
+                    raise ValueError(f"env {env!r} with schemes {self.schemes}: early-termination schemes exist only "
+                                     f"for the suite's envs with an -ET pair "
+                                     f"({', '.join(n.removesuffix('-ET') for n in ENV_NAMES if n.endswith('-ET'))}); "
+                                     f"run it in a sweep without schemes")
+                continue
+            problem = task_problem(env)
+            if problem is not None:
+                raise ValueError(problem if env in problem else f"env {env!r}: {problem}")
+        folders: dict[str, str] = {}
+        for env in self.envs:
+            other = folders.setdefault(env_folder(env), env)
+            if other != env:
+                raise ValueError(f"envs {other!r} and {env!r} would share the run folder {env_folder(env)!r}; "
+                                 f"keep one of them (or register the other under another name)")
 
     @staticmethod
     def _check_choice(label: str, value: Any, valid: tuple[str, ...]) -> None:
@@ -213,6 +247,30 @@ class SweepConfig:
                     if key not in defaults[target]:
                         raise ValueError(f"{target} has no setting {key!r} (overrides.{algo}); "
                                          f"valid: {', '.join(k for k in defaults[target] if k != 'hydra')}")
+
+
+def canonical_env(env: str) -> str:
+    """An env string as the sweep records it: ``dmc/<domain>-<task>`` (the alias) becomes ``dmc:<domain>-<task>``;
+    every other form is kept as written.
+
+    Examples:
+        >>> canonical_env("dmc/cartpole-swingup"), canonical_env("gym:Pendulum-v1"), canonical_env("Hopper")
+        ('dmc:cartpole-swingup', 'gym:Pendulum-v1', 'Hopper')
+    """
+    return f"dmc:{env[len('dmc/'):]}" if env.startswith("dmc/") else env
+
+
+def env_folder(env: str) -> str:
+    """The folder (and file-name part) of an env's runs, curves and report rows: a suite name is kept as it is (the
+    folders of committed results), every other character than a letter, digit, ``_``, ``.``, ``+`` or ``-``
+    becomes ``-`` (``gym:Pendulum-v1`` -> ``gym-Pendulum-v1``), and a leading ``.`` becomes ``_``.
+
+    Examples:
+        >>> env_folder("Hopper-ET"), env_folder("gym:Pendulum-v1"), env_folder("dmc:cartpole-swingup")
+        ('Hopper-ET', 'gym-Pendulum-v1', 'dmc-cartpole-swingup')
+    """
+    folder = re.sub(r"[^\w.+-]", "-", env)
+    return "_" + folder[1:] if folder.startswith(".") else folder
 
 
 def _is_int(value: Any) -> bool:
@@ -370,8 +428,9 @@ def parse_overrides(overrides: list[str]) -> dict[str, Any]:
         key, sep, text = item.partition("=")
         if not sep or not key:
             raise ValueError(f"expected key=value, got {item!r}")
-        if text.startswith("{"):  # Hydra's dict syntax {a:1,b:2}: YAML needs a space after each colon
-            text = re.sub(r"(?<=[\w\-]):(?=\S)", ": ", text)
+        if text.startswith("{"):  # Hydra's dict syntax {a:1,b:2}: YAML needs a space after each colon, but for
+            # the colon of an env string's prefix (a budget per env: {pets_cem:{gym:Pendulum-v1:2000}})
+            text = re.sub(r"(?<=[\w\-])(?<!(?<![\w\-])gym)(?<!(?<![\w\-])dmc):(?=\S)", ": ", text)
         value = yaml.safe_load(text) if text else None
         *parents, leaf = key.split(".")
         node = result

@@ -1,18 +1,21 @@
 """A sweep's grid: one :class:`Job` per algorithm x env x seed x noise x scheme x hyper-parameter point."""
 from __future__ import annotations
 
+import importlib.util
 import itertools
 import json
+import os
 import re
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from torchrl_mbrl.bench.config import SCHEMES, SweepConfig
+from torchrl_mbrl.bench.config import SCHEMES, SweepConfig, env_folder
+from torchrl_mbrl.envs.tasks import ENV_MODULES_VARIABLE
 from torchrl_mbrl.recipe import ConfigError, host_checks
 
-__all__ = ["Job", "check_job_settings", "expand_grid", "resolve_job_configs", "variant_name"]
+__all__ = ["Job", "check_job_settings", "expand_grid", "job_environment", "resolve_job_configs", "variant_name"]
 
 
 def _format(value: Any) -> str:
@@ -33,6 +36,8 @@ class Job:
     ``overrides``). ``env`` is the env the recipe runs (an early-termination scheme picks X or X-ET).
     ``config`` is the recipe's whole resolved config for this job (what its ``results.json`` will record),
     filled by :func:`resolve_job_configs`; a run that recorded other values is stale (``jobs.stale_settings``).
+    ``environ`` holds the variables the recipe's process gets beside the worker's own
+    (:func:`job_environment`: the user's env registrations), whichever launcher runs it.
     """
 
     algo: str
@@ -50,10 +55,13 @@ class Job:
     wandb_mode: str = "offline"
     wandb_group: str = ""
     config: dict[str, Any] = field(default_factory=dict)
+    environ: dict[str, str] = field(default_factory=dict)
 
     @property
     def key(self) -> str:
-        return str(Path(self.algo) / self.env / variant_name(self.axes) / f"seed{self.seed}")
+        """The run's folder in its sweep: ``<algo>/<env folder>/<variant>/seed<k>`` (``config.env_folder``:
+        ``gym:Pendulum-v1`` runs in ``gym-Pendulum-v1``)."""
+        return str(Path(self.algo) / env_folder(self.env) / variant_name(self.axes) / f"seed{self.seed}")
 
     def overrides(self) -> list[str]:
         """The recipe's Hydra overrides; always ``resume=true``, so a rerun continues."""
@@ -95,9 +103,40 @@ def _noise_points(config: SweepConfig) -> list[dict[str, float]]:
     return [{}] + [{"obs_noise": o} for o in config.obs_noise] + [{"action_noise": a} for a in config.action_noise]
 
 
+def job_environment(environ: dict[str, str] | None = None) -> dict[str, str]:
+    """What a job's process needs of this (the driver's) environment to see the user's registered envs:
+    ``TORCHRL_MBRL_ENVS`` and a ``PYTHONPATH`` that finds each module it names where this process finds it (a
+    recipe's process starts in its script's folder, and a Ray or Slurm worker has an environment of its own).
+    ``{}`` when the variable is not set.
+
+    Examples:
+        >>> job_environment({})
+        {}
+        >>> job_environment({"TORCHRL_MBRL_ENVS": "json", "PYTHONPATH": "/opt/lib"})["PYTHONPATH"].endswith("/opt/lib")
+        True
+    """
+    environ = os.environ if environ is None else environ
+    modules = [m.strip() for m in environ.get(ENV_MODULES_VARIABLE, "").split(",") if m.strip()]
+    if not modules:
+        return {}
+    folders = []
+    for module in modules:
+        try:
+            spec = importlib.util.find_spec(module.split(".")[0])
+        except (ImportError, ValueError):  # get_task names the module that fails to import, in the job's log
+            spec = None
+        origin = spec.origin if spec is not None and spec.origin not in (None, "built-in", "frozen") else None
+        if origin is not None:  # the folder holding the module (or its top-level package's folder)
+            top = Path(origin).resolve().parent
+            folders.append(str(top.parent if Path(origin).name == "__init__.py" else top))
+    paths = list(dict.fromkeys([*folders, *filter(None, environ.get("PYTHONPATH", "").split(os.pathsep))]))
+    return {ENV_MODULES_VARIABLE: ",".join(modules), **({"PYTHONPATH": os.pathsep.join(paths)} if paths else {})}
+
+
 def expand_grid(config: SweepConfig) -> list[Job]:
     """Every job of a validated sweep, in a stable order (algorithm, env, variant, seed)."""
     jobs: dict[str, Job] = {}
+    environ = job_environment()
     for algo in config.algos:
         recipe = config.recipe(algo)
         defaults = recipe.defaults()
@@ -119,10 +158,10 @@ def expand_grid(config: SweepConfig) -> list[Job]:
                 settings.update(point)
                 for seed in config.seed_list:
                     job = Job(
-                        algo=algo, env=run_env, seed=seed, total_steps=config.steps_for(algo), run_dir="",
+                        algo=algo, env=run_env, seed=seed, total_steps=config.steps_for(algo, env), run_dir="",
                         axes=axes, settings=settings, recipe=str(recipe.script), config_name=recipe.config_name,
                         threads=config.threads, logger=config.logger, wandb_project=config.wandb_project,
-                        wandb_mode=config.wandb_mode, wandb_group=config.name,
+                        wandb_mode=config.wandb_mode, wandb_group=config.name, environ=environ,
                     )
                     job.run_dir = str((config.sweep_dir / job.key).resolve())
                     jobs.setdefault(job.key, job)  # e.g. schemes A of Hopper and Hopper-ET are one run

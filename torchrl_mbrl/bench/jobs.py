@@ -218,7 +218,8 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
         command = Job(**job).command()  # built where the job runs: that machine's Python
         threads = str(job.get("threads", 1))
         # HYDRA_FULL_ERROR: the whole traceback in job.log, ending with the recipe's own error
-        environ = {**os.environ, "OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads, "PYTHONUNBUFFERED": "1",
+        # the driver's registrations (Job.environ) reach the recipe wherever the launcher runs it
+        environ = {**os.environ, **(job.get("environ") or {}), "OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads, "PYTHONUNBUFFERED": "1",
                    "HYDRA_FULL_ERROR": "1"}
         record.update(job=job, status="running", attempts=record["attempts"] + 1, host=socket.gethostname(),
                       started=time.time(), command=command, returncode=None, error=None)

@@ -12,10 +12,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from torchrl_mbrl.suite import env_spec
-from torchrl_mbrl.record.results import RunResults, final_performance  # the metric is defined with the results
+from torchrl_mbrl.record.results import (  # the metric is defined with the results
+    RunResults,
+    final_performance,
+)
+from torchrl_mbrl.suite import ENV_NAMES, env_spec
 
-__all__ = ["SeedStats", "action_seconds", "final_performance", "finite_episodes", "learning_curve", "mean_std",
+__all__ = ["SeedStats", "action_seconds", "env_dt", "final_performance", "finite_episodes", "learning_curve", "mean_std",
            "nonfinite_episodes", "real_time"]
 
 #: the episode streams of a results file: (returns field, steps field, lengths field)
@@ -108,7 +111,13 @@ def action_seconds(result: RunResults) -> float | None:
     return None if value is None else float(value)
 
 
+def env_dt(env: str) -> float | None:
+    """The env's time step in seconds, where the harness knows it (the suite's envs); None for the others."""
+    return env_spec(env).dt if env in ENV_NAMES else None
+
+
 def real_time(result: RunResults) -> bool | None:
-    """Whether action selection is faster than the env's time step (the paper's real-time test)."""
-    seconds = action_seconds(result)
-    return None if seconds is None else seconds < env_spec(result.env).dt
+    """Whether action selection is faster than the env's time step (the paper's real-time test); None where the
+    run did not time its actions or the env's time step is not known (:func:`env_dt`)."""
+    seconds, dt = action_seconds(result), env_dt(result.env)
+    return None if seconds is None or dt is None else seconds < dt

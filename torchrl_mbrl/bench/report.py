@@ -16,6 +16,11 @@ Writes, under ``<sweep>/report/`` (or ``out=``):
     curves/<algo>_<env>_variants.png   the same for the variants (noise, scheme, grid point) of one algorithm
     curves/<algo>/<env>/<variant>.csv   per-seed curves: step,return,seed
 
+``<env>`` in a file name is the env's folder name (``config.env_folder``: ``gym-Pendulum-v1`` for
+``gym:Pendulum-v1``). The suite's envs come in the paper's order, then the others in their sweep's order; a cell
+without a paper value shows ours alone. ``baselines=`` (``benchmarks/random_baseline.py``'s ``random.csv``) adds
+a random policy's row to the overview.
+
 The CSVs hold plain numbers (``4000``, not ``4,000``); only the Markdown is formatted. Several sweep folders
 (``dir=[a,b]``) are reported together, each run named by its folder; ``tables=[overview]`` writes only the
 tables named.
@@ -38,6 +43,7 @@ import csv
 import json
 import logging
 import math
+import sys
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
@@ -46,16 +52,18 @@ from typing import Any, Callable
 
 import numpy as np
 
-from torchrl_mbrl.bench.config import SCHEMES, Recipe, find_recipes, find_recipes_dir
+from torchrl_mbrl.bench.config import SCHEMES, Recipe, env_folder, find_recipes, find_recipes_dir
 from torchrl_mbrl.bench.grid import Job, variant_name
 from torchrl_mbrl.bench.jobs import JOB_FILE, STALE_DIR, STALE_FILE, describe_settings, error_line, stale_settings
-from torchrl_mbrl.bench.metrics import (action_seconds, final_performance, finite_episodes, learning_curve, mean_std,
-                                        nonfinite_episodes, real_time)
-from torchrl_mbrl.suite import ENV_NAMES, env_spec
+from torchrl_mbrl.bench.metrics import (
+    action_seconds, env_dt, final_performance, finite_episodes, learning_curve, mean_std, nonfinite_episodes, real_time,
+)
+from torchrl_mbrl.extras import require
 from torchrl_mbrl.record import RunResults
 from torchrl_mbrl.record.results import DamagedFileError, read_json
 from torchrl_mbrl.record.run import RESUMABLE_CHANGES
 from torchrl_mbrl.record.timing import PHASES
+from torchrl_mbrl.suite import ENV_NAMES
 
 __all__ = ["TABLES", "RunRecord", "collect_runs", "display_name", "paper_key", "paper_results", "paper_value",
            "write_curves", "write_report"]
@@ -156,6 +164,7 @@ class RunRecord:
     stale: dict[str, tuple[Any, Any]] | None = None  # a stale run: {setting: (recorded, the sweep's)}
     moved_from: str | None = None  # a stale run bench run moved aside: the folder (key) it was in
     sweep: str = ""  # the sweep folder it was found in, as given to the report
+    env_rank: int = sys.maxsize  # where its env first comes in its sweep's grid (the report's order of other envs)
 
     @property
     def in_tables(self) -> bool:
@@ -201,6 +210,9 @@ def collect_runs(sweep_dir: str | Path) -> list[RunRecord]:
     if not sweep_dir.is_dir():
         raise FileNotFoundError(f"no sweep folder {sweep_dir}")
     grid = _sweep_grid(sweep_dir)
+    env_rank: dict[str, int] = {}
+    for job in grid.values():  # the sweep's order of envs (its envs=[...]), for the tables of envs beyond the suite
+        env_rank.setdefault(job["env"], len(env_rank))
     records = []
     dirs = {p.parent for p in sweep_dir.rglob(JOB_FILE)} | {p.parent for p in sweep_dir.rglob("results.json")}
     for run_dir in sorted(dirs):
@@ -237,6 +249,7 @@ def collect_runs(sweep_dir: str | Path) -> list[RunRecord]:
         records.append(run)
     for run in records:
         run.sweep = str(sweep_dir)
+        run.env_rank = env_rank.get(run.env, sys.maxsize)
     return records
 
 
@@ -268,9 +281,15 @@ def _algo_order(algos: set[str]) -> list[str]:
     return known + sorted(algos - set(known))
 
 
-def _env_order(envs: set[str]) -> list[str]:
+def _env_order(envs: set[str], records: list[RunRecord] = ()) -> list[str]:
+    """The suite's envs in the paper's order, then the others in the order of their sweeps' ``envs`` (the first
+    sweep given first; ``records`` say where each env comes), then by name."""
     order = list(ENV_NAMES) + [n.removesuffix("-ET") for n in ENV_NAMES]
-    return sorted(envs, key=lambda e: order.index(e) if e in order else len(order))
+    rank: dict[str, int] = {}
+    for r in records:
+        for env in (r.env, r.base_env):
+            rank[env] = min(rank.get(env, sys.maxsize), r.env_rank)
+    return sorted(envs, key=lambda e: (0, order.index(e), "") if e in order else (1, rank.get(e, sys.maxsize), e))
 
 
 def _budgets(runs: list[RunRecord]) -> list[int]:
@@ -351,15 +370,19 @@ def table1(records: list[RunRecord], window: int):
         return None
     algos = _algo_order({a for a, _, _ in groups})
     ours_envs = {e for _, e, _ in groups}
-    # the paper's layout: three blocks of six envs; a block is shown when we ran any of its envs
+    # the paper's layout: three blocks of six envs; a block is shown when we ran any of its envs; the envs beyond
+    # the suite in a block of their own (no paper value: ours alone)
     blocks = [list(ENV_NAMES[i:i + 6]) for i in range(0, len(ENV_NAMES), 6)]
-    blocks = [b for b in blocks if ours_envs & set(b)]
+    others = [e for e in _env_order(ours_envs, records) if e not in ENV_NAMES]
+    blocks = [b for b in blocks if ours_envs & set(b)] + ([others] if others else [])
     paper = paper_results()["table1"]
     tables, csv_rows = [], []
     for envs in blocks:
         rows = []
         for algo in algos:
             runs = [r for (a, e, _), g in groups.items() if a == algo and e in envs for r in g.runs]
+            if not runs and envs is others:  # no paper values to show in a row of ours alone
+                continue
             row = [f"{display_name(algo)} ({_steps_label(runs) or '-'} steps)"]
             for env in envs:
                 g = groups.get((algo, env, "base"))
@@ -383,7 +406,7 @@ def noise_table(records: list[RunRecord], window: int):
     groups = _groups(records, window, lambda r: not r.axes or set(r.axes) <= set(NOISE_KEYS))
     paper = paper_results()["noise"]
     sections, csv_rows = [], []
-    for env in _env_order({r.env for r in noisy}):
+    for env in _env_order({r.env for r in noisy}, records):
         # the paper's column order: sigma_o levels (largest first), then sigma_a levels
         axes = {r.variant: r.axes for r in noisy if r.env == env}
         variants = ["base"] + sorted(axes, key=lambda v: (not axes[v].get("obs_noise"), -axes[v].get("obs_noise", 0),
@@ -413,7 +436,7 @@ def hyperparameter_table(records: list[RunRecord], window: int):
     keys = list(dict.fromkeys(k for r in swept for k in r.axes))  # the grid's order
     sections, csv_rows = [], []
     for algo in _algo_order({r.algo for r in swept}):
-        for env in _env_order({r.env for r in swept if r.algo == algo}):
+        for env in _env_order({r.env for r in swept if r.algo == algo}, records):
             points = sorted({tuple(r.axes.items()) for r in swept if (r.algo, r.env) == (algo, env)})
 
             def cell(point: dict) -> str:
@@ -448,7 +471,7 @@ def termination_table(records: list[RunRecord], window: int):
     schemes = [s for s in SCHEMES if any(r.axes["scheme"] == s for r in schemed)]
     rows, csv_rows = [], []
     for algo in _algo_order({r.algo for r in schemed}):
-        for env in _env_order({r.base_env for r in schemed if r.algo == algo}):
+        for env in _env_order({r.base_env for r in schemed if r.algo == algo}, records):
             row = [display_name(algo), env]
             for s in schemes:
                 g = groups.get((algo, env, variant_name({"scheme": s})))
@@ -471,7 +494,7 @@ def wall_clock_table(records: list[RunRecord]):
     if not done:
         return None
     paper_hours, paper_rt = paper_results()["wall_clock_hours"], paper_results()["real_time"]
-    envs = _env_order({r.env for r in done})
+    envs = _env_order({r.env for r in done}, records)
     rows, csv_rows = [], []
     for algo in _algo_order({r.algo for r in done}):
         row, verdicts = [display_name(algo)], []
@@ -489,7 +512,8 @@ def wall_clock_table(records: list[RunRecord]):
             mark = "" if not fast else (" ✓" if all(fast) else " ✗")
             text = f"{hours:.2g} h" + (f", {per_action * 1e3:.2f} ms/act{mark}" if per_action is not None else "")
             row.append(text + (f" ({published} h)" if published is not None else ""))
-            csv_rows.append([algo, env, hours, per_action if per_action is not None else "", env_spec(env).dt,
+            dt = env_dt(env)
+            csv_rows.append([algo, env, hours, per_action if per_action is not None else "", "" if dt is None else dt,
                              all(fast) if fast else "", _steps_csv(runs), published if published is not None else ""])
         ours = ("yes" if all(verdicts) else "no") if verdicts else "n/a"
         theirs = {True: "yes", False: "no"}.get(paper_rt.get(paper_key(algo)), "n/a")
@@ -513,7 +537,7 @@ def phase_table(records: list[RunRecord]):
     phases = [*PHASES, *extra]
     rows, csv_rows = [], []
     for algo in _algo_order({r.algo for r in timed}):
-        for env in _env_order({r.env for r in timed if r.algo == algo}):
+        for env in _env_order({r.env for r in timed if r.algo == algo}, records):
             runs = [r for r in timed if (r.algo, r.env) == (algo, env)]
             per_run = []  # each run's seconds per 1,000 env steps: total, each phase, rest
             for res in (r.results for r in runs):
@@ -542,9 +566,30 @@ def _budget(steps: int) -> str:
     return f"{steps / 1000:g}k" if steps >= 1000 else str(steps)
 
 
-def overview_table(records: list[RunRecord], window: int):
+#: the overview's row of a baseline file (``benchmarks/random_baseline.py``'s ``random.csv``)
+RANDOM_ROW = "Random policy"
+
+
+def read_baselines(path: str | Path) -> dict[str, dict[str, float]]:
+    """A random-policy baseline file by env: ``{env: {"seeds", "episodes", "mean", "std", "min", "max"}}``;
+    ``path`` is the ``random.csv`` that ``benchmarks/random_baseline.py`` writes (or its ``random.md``, whose
+    ``.csv`` lies beside it)."""
+    path = Path(path)
+    path = path.with_suffix(".csv") if path.suffix == ".md" else path
+    if not path.is_file():
+        raise FileNotFoundError(f"no baseline file {path} (benchmarks/random_baseline.py writes random.csv)")
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    needed = {"env", "seeds", "episodes", "mean", "std", "min", "max"}
+    if not rows or not needed <= set(rows[0]):
+        raise ValueError(f"{path}: expected the columns {', '.join(sorted(needed))} of benchmarks/random_baseline.py")
+    return {row["env"]: {k: float(row[k]) for k in needed - {"env"}} for row in rows}
+
+
+def overview_table(records: list[RunRecord], window: int, baselines: dict[str, dict[str, float]] | None = None):
     """Every (algorithm, env) the runs cover: ours (mean ± std over seeds, with the seeds and the budget) beside
-    the paper's Table 1.
+    the paper's Table 1; with ``baselines`` (:func:`read_baselines`), a last row of the random policy's returns on
+    the envs it covers (beside the paper's random row).
 
     The runs of one cell are grouped by sweep folder and budget (each group one mean); the cell shows the group
     of the largest budget (the nearest the paper's), then of the most seeds, then the first sweep given. The
@@ -562,7 +607,7 @@ def overview_table(records: list[RunRecord], window: int):
         if best is None or (key[3], len(g.runs)) > (best[3], len(groups[best].runs)):
             shown[key[:2]] = key
     algos = _algo_order({a for a, _ in shown})
-    envs = _env_order({e for _, e in shown})
+    envs = _env_order({e for _, e in shown}, records)
     blocks = [[e for e in envs if e in ENV_NAMES[i:i + 6]] for i in range(0, len(ENV_NAMES), 6)]
     others = [e for e in envs if e not in ENV_NAMES]  # envs of no paper block, in a block of their own
     blocks = [b for b in blocks if b] + ([others] if others else [])
@@ -584,6 +629,14 @@ def overview_table(records: list[RunRecord], window: int):
                 ours = f"{g.cell()} ({_seeds(len(g.runs))}, {_budget(key[3])})"
                 row.append(f"{ours} vs {theirs}" if theirs else ours)
             rows.append(row)
+        if baselines and any(env in baselines for env in block):
+            row = [RANDOM_ROW]
+            for env in block:
+                published = paper_results()["table1"].get("random", {}).get(env)
+                theirs = "" if published is None else f" vs paper {published[0]:.1f} ± {published[1]:.1f}"
+                b = baselines.get(env)
+                row.append("" if b is None else f"{_cell(b['mean'], b['std'])} ({b['episodes']:.0f} episodes){theirs}")
+            rows.append(row)
         tables.append(_markdown(["algorithm", *block], rows))
     csv_rows = []
     for key, g in groups.items():
@@ -592,12 +645,20 @@ def overview_table(records: list[RunRecord], window: int):
         csv_rows.append([algo, env, sweep, steps, len(g.runs), g.mean, g.std, *(published or ["", ""]),
                          shown[(algo, env)] == key, *g.csv()])
     csv_rows.sort(key=lambda row: (algos.index(row[0]), envs.index(row[1]), -row[3]))
+    for env in envs if baselines else ():
+        if env in baselines:
+            b, published = baselines[env], paper_results()["table1"].get("random", {}).get(env)
+            csv_rows.append(["random_policy", env, "", "", int(b["seeds"]), b["mean"], b["std"], *(published or ["", ""]),
+                             True, "", "", ""])
     sweeps = list(dict.fromkeys(r.sweep for rs in units.values() for r in rs))
     text = (f"Final performance of each algorithm on each env: ours as mean ± std over seeds of the mean return of "
             f"the episodes ending in the last {window:,} env steps (the last half of shorter runs), with the seeds "
             f"and the budget in env steps; beside it the paper's Table 1 ({PAPER_STEPS // 1000}k steps, 4 seeds). "
             f"Where several sweeps or budgets ran a cell, it shows the largest budget, then the most seeds; "
-            f"overview.csv has every one. {CELL_NOTES}\n\nSweeps: {', '.join(f'`{s}`' for s in sweeps)}.\n\n"
+            f"overview.csv has every one. {CELL_NOTES}"
+            + (f" {RANDOM_ROW}: the return of uniform random actions, mean ± std over its episodes "
+               f"(benchmarks/random_baseline.py)." if baselines else "")
+            + f"\n\nSweeps: {', '.join(f'`{s}`' for s in sweeps)}.\n\n"
             + "\n\n".join(tables))
     header = ["algorithm", "env", "sweep", "total_steps", "seeds", "mean", "std", "paper_mean", "paper_std", "shown"]
     return text, [*header, *HEALTH], csv_rows
@@ -614,7 +675,7 @@ def write_curves(records: list[RunRecord], out: Path, *, on_figure: Callable[[Pa
     curve's colour (one legend entry for them all). Budgets more than :data:`LOG_X_RATIO` apart get a log x-axis, so that every curve keeps
     its shape in the one figure that compares them. ``on_figure(path, figure)`` is called before each figure is
     saved (to inspect what is drawn)."""
-    import matplotlib
+    matplotlib = require("matplotlib", "bench", what="the report's figures")
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -632,7 +693,7 @@ def write_curves(records: list[RunRecord], out: Path, *, on_figure: Callable[[Pa
             axes_of[(r.algo, r.base_env, r.variant)] = r.axes
     written = []
     for (algo, env, variant), seeds in curves.items():
-        path = out / "curves" / algo / env / f"{variant}.csv"
+        path = out / "curves" / algo / env_folder(env) / f"{variant}.csv"
         path.parent.mkdir(parents=True, exist_ok=True)
         _write_csv(path, ["step", "return", "seed"],
                    [[int(s), float(v), seed] for seed, steps, values in sorted(seeds, key=lambda x: x[0])
@@ -683,14 +744,14 @@ def write_curves(records: list[RunRecord], out: Path, *, on_figure: Callable[[Pa
         written.append(path)
 
     # one figure per env comparing the algorithms (base variants) ...
-    for env in _env_order({env for _, env, variant in curves if variant == "base"}):
+    for env in _env_order({env for _, env, variant in curves if variant == "base"}, records):
         algos = _algo_order({a for a, e, v in curves if e == env and v == "base"})
-        plot(env, {display_name(a): (a, env, "base") for a in algos}, out / "curves" / f"{env}.png")
+        plot(env, {display_name(a): (a, env, "base") for a in algos}, out / "curves" / f"{env_folder(env)}.png")
     # ... and one per algorithm and env comparing its variants (noise levels, schemes, grid points)
     for algo, env in sorted({(a, e) for a, e, v in curves if v != "base"}):
         variants = sorted(v for a, e, v in curves if (a, e) == (algo, env))
         plot(f"{display_name(algo)} on {env}", {v: (algo, env, v) for v in variants},
-             out / "curves" / f"{algo}_{env}_variants.png")
+             out / "curves" / f"{algo}_{env_folder(env)}_variants.png")
     return written
 
 
@@ -840,8 +901,10 @@ TABLES = ("overview", "table1", "noise", "hyperparameters", "termination", "wall
 def _runs_of(sweep_dirs: list[Path]) -> list[RunRecord]:
     """The runs of every sweep folder; with several, each named by its folder's path (keys stay unique)."""
     records = []
-    for sweep_dir in sweep_dirs:
+    for index, sweep_dir in enumerate(sweep_dirs):
         runs = collect_runs(sweep_dir)
+        for r in runs:  # the envs of the first sweep given first
+            r.env_rank = r.env_rank if r.env_rank == sys.maxsize else index * 1_000_000 + r.env_rank
         if len(sweep_dirs) > 1:
             for r in runs:
                 r.key = f"{sweep_dir.as_posix()}/{r.key}"
@@ -850,15 +913,18 @@ def _runs_of(sweep_dirs: list[Path]) -> list[RunRecord]:
     return records
 
 
-def _command_line(sweep_dirs: list[Path], out: Path, window: int, tables: tuple[str, ...] | None) -> str:
+def _command_line(sweep_dirs: list[Path], out: Path, window: int, tables: tuple[str, ...] | None,
+                  baselines: Path | None = None) -> str:
     """The ``bench report`` command that writes this report again."""
     dirs = sweep_dirs[0].as_posix() if len(sweep_dirs) == 1 else f"[{','.join(d.as_posix() for d in sweep_dirs)}]"
     return (f"python -m torchrl_mbrl.bench report dir={dirs} to={out.as_posix()}"
-            + (f" window={window}" if window != 5000 else "") + (f" tables=[{','.join(tables)}]" if tables else ""))
+            + (f" window={window}" if window != 5000 else "") + (f" tables=[{','.join(tables)}]" if tables else "")
+            + (f" baselines={baselines.as_posix()}" if baselines is not None else ""))
 
 
 def write_report(sweep_dir: str | Path | list[str | Path], out: str | Path | None = None, *, window: int = 5000,
-                 curves: bool = True, tables: str | list[str] | None = None) -> Path:
+                 curves: bool = True, tables: str | list[str] | None = None,
+                 baselines: str | Path | None = None) -> Path:
     """Write the report of the runs under ``sweep_dir`` to ``out``; returns ``out``.
 
     Args:
@@ -868,6 +934,8 @@ def write_report(sweep_dir: str | Path | list[str | Path], out: str | Path | Non
         curves: whether to draw the learning curves.
         tables: only these of :data:`TABLES` (their ``.md`` and ``.csv``, no ``report.md`` and no curves); by
             default every table, ``report.md`` and the curves.
+        baselines: a random-policy baseline file (``benchmarks/random_baseline.py``'s ``random.csv``), shown as
+            the overview's last row (:func:`read_baselines`).
     """
     if window < 1:
         raise ValueError(f"window must be >= 1 env steps, got {window}")
@@ -880,6 +948,8 @@ def write_report(sweep_dir: str | Path | list[str | Path], out: str | Path | Non
         raise ValueError(f"unknown table(s) {', '.join(unknown)}; valid: {', '.join(TABLES)}")
     if out is None and len(sweep_dirs) > 1:
         raise ValueError(f"{len(sweep_dirs)} sweep folders: name the report folder (to=...)")
+    baseline_file = None if baselines is None else Path(baselines)
+    baseline_values = None if baseline_file is None else read_baselines(baseline_file)
     records = _runs_of(sweep_dirs)
     if not records:
         raise FileNotFoundError(f"no runs (results.json or job.json) under {', '.join(map(str, sweep_dirs))}")
@@ -887,7 +957,7 @@ def write_report(sweep_dir: str | Path | list[str | Path], out: str | Path | Non
     out.mkdir(parents=True, exist_ok=True)
     selected = tuple(tables) if tables else TABLES
     builders = {
-        "overview": ("Overview: ours beside the paper", lambda: overview_table(records, window)),
+        "overview": ("Overview: ours beside the paper", lambda: overview_table(records, window, baseline_values)),
         "table1": ("Final performance", lambda: table1(records, window)),
         "noise": ("Noisy environments", lambda: noise_table(records, window)),
         "hyperparameters": ("Hyper-parameter grid", lambda: hyperparameter_table(records, window)),
@@ -909,7 +979,7 @@ def write_report(sweep_dir: str | Path | list[str | Path], out: str | Path | Non
         text, header, rows = table
         if name == "overview":  # the file a reader may meet alone: how it was made, and how to make it again
             text = (f"Generated by `bench report` from the runs' results.json files; regenerate it, never edit it "
-                    f"by hand:\n\n    {_command_line(sweep_dirs, out, window, tables and selected)}\n\n{text}")
+                    f"by hand:\n\n    {_command_line(sweep_dirs, out, window, tables and selected, baseline_file)}\n\n{text}")
         (out / f"{name}.md").write_text(f"## {heading}\n\n{text}\n")
         _write_csv(out / f"{name}.csv", header, rows)
         written.append(f"## {heading}\n\n{text}")

@@ -18,13 +18,14 @@ import logging
 import time
 from dataclasses import dataclass, field
 
-import yaml
-from tqdm.auto import tqdm
-
 from torchrl_mbrl.bench.config import SweepConfig
 from torchrl_mbrl.bench.grid import Job, check_job_settings, expand_grid
 from torchrl_mbrl.bench.jobs import damaged_file, describe_settings, error_line, job_status, mark_finished, stale_run
 from torchrl_mbrl.bench.launchers import launch
+from torchrl_mbrl.extras import require
+
+yaml = require("yaml", "bench", what="torchrl_mbrl.bench")
+tqdm = require("tqdm.auto", "bench", what="torchrl_mbrl.bench").tqdm
 
 __all__ = ["SweepSummary", "run_sweep"]
 

@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 from torchrl_mbrl.collectors.imagined import (
-    MEMBER_MODES, BufferStartSampler, ImaginedCollector, InitialStateSampler, MemberMode, drop_nonfinite_rollouts,
+    MEMBER_MODES, BufferStartSampler, EnvResetSampler, ImaginedCollector, InitialStateSampler, MemberMode,
+    drop_nonfinite_rollouts,
 )
 
-__all__ = ["MEMBER_MODES", "BufferStartSampler", "ImaginedCollector", "InitialStateSampler", "MemberMode",
-           "drop_nonfinite_rollouts"]
+__all__ = ["MEMBER_MODES", "BufferStartSampler", "EnvResetSampler", "ImaginedCollector", "InitialStateSampler",
+           "MemberMode", "drop_nonfinite_rollouts"]

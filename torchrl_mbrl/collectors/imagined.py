@@ -2,13 +2,16 @@
 
 ME-TRPO, SLBO and MB-MPO train a stochastic policy with TRPO on trajectories a learned model imagines. The
 :class:`ImaginedCollector` runs N rollouts of H steps at once: a tensor-level loop over time (the policy's
-network, a Gaussian draw, one :meth:`~torchrl_mbrl.envs.ImaginedEnv.step_tensors` per step) with a TensorDict
+network, a Gaussian draw, one :meth:`~torchrl_mbrl.envs.ModelEnv.step_tensors` per step) with a TensorDict
 only at the end, of batch ``(N, H)``, time last, like a batched collector's::
 
     observation, action, loc, scale, action_log_prob, step_count, member_index, done, terminated, truncated
     ("next", observation | reward | done | terminated | truncated | step_count)
 
 so TorchRL's value estimators (``GAE``) and :class:`~torchrl_mbrl.objectives.TRPOLoss` consume it unchanged.
+Beyond a real collector's entries, ``loc`` and ``scale`` are the sampling policy's Gaussian (MAML's adaptation
+and the off-policy corrections read the old distribution from them) and ``member_index`` is the member that
+imagined each step (for diagnostics: which member made a rollout); learners that need neither ignore them.
 ``("next", "truncated")`` is set at the last step of every rollout. :func:`drop_nonfinite_rollouts` takes out
 the rollouts a model made non-finite before a learner sees them.
 """
@@ -27,18 +30,20 @@ from tensordict.utils import NestedKey
 from torch._dynamo.exc import BackendCompilerFailed
 from torch.func import functional_call, vmap
 from torchrl.data import Bounded, ReplayBuffer
+from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import IndependentNormal
 
 from torchrl_mbrl.envs.definition import EnvDefinition, require_definition
-from torchrl_mbrl.envs.imagined import ImaginedEnv, tensor_callable
+from torchrl_mbrl.envs.imagined import ModelEnv, tensor_callable
 from torchrl_mbrl.envs.model_protocol import MemberModel
+from torchrl_mbrl.envs.transforms import env_state_dict, load_env_state_dict
 from torchrl_mbrl.finite import NonFiniteError, nonfinite_tensors
 from torchrl_mbrl.modules.actors import gaussian_log_prob, gaussian_network
 from torchrl_mbrl.seeding import generator as seeded_generator
 
 __all__ = [
-    "MEMBER_MODES", "BufferStartSampler", "ImaginedCollector", "InitialStateSampler", "MemberMode",
+    "MEMBER_MODES", "BufferStartSampler", "EnvResetSampler", "ImaginedCollector", "InitialStateSampler", "MemberMode",
     "drop_nonfinite_rollouts",
 ]
 
@@ -74,6 +79,38 @@ class InitialStateSampler:
 
     def load_state_dict(self, state: dict) -> None:
         self.rng.bit_generator.state = state["rng"]
+
+
+class EnvResetSampler:
+    """Start observations from an env's own resets, for an env without a suite definition (its initial-state
+    distribution is whatever its ``reset`` draws): ``sampler(n, device=) -> (n, obs_dim)`` float32. The env's RNG
+    streams travel with ``state_dict()`` (:func:`~torchrl_mbrl.envs.env_state_dict`), so a resumed run draws the
+    same starts.
+
+    Examples:
+        >>> from torchrl.envs import GymEnv
+        >>> sampler = EnvResetSampler(GymEnv("Pendulum-v1"))
+        >>> sampler(4).shape
+        torch.Size([4, 3])
+    """
+
+    def __init__(self, env: EnvBase, *, observation_key: NestedKey = "observation"):
+        self.env, self.observation_key = env, observation_key
+        # one reset first: a state saved after a reset replays that reset on load, which load_state_dict skips
+        self.env.reset()
+
+    def __call__(self, n: int, *, device: torch.device | str | None = None, generator=None) -> torch.Tensor:
+        # one reset per start: an env's reset is its only sampler of initial states (a batch of n real envs
+        # would draw the same distribution, at n times the memory)
+        starts = torch.stack([self.env.reset().get(self.observation_key) for _ in range(n)])
+        return starts.to(device=device, dtype=torch.float32)
+
+    def state_dict(self) -> dict:
+        return {"env": env_state_dict(self.env)}
+
+    def load_state_dict(self, state: dict) -> None:
+        load_env_state_dict(self.env, state["env"])
+        self.env.reset()  # the replay of the last reset before the save (see load_env_state_dict)
 
 
 class BufferStartSampler:
@@ -128,7 +165,10 @@ class ImaginedCollector:
             compiling fails (no C++ compiler, an unsupported backend) it warns once and runs eagerly.
         total_batches: batches :meth:`__iter__` yields (-1: forever).
         seed: the collector's generator (start draws from a buffer, member draws).
-        observation_key / action_key / member_key: the entries written.
+        observation_key / action_key / member_key: the entries written (default: the env's).
+
+    The batches carry no autograd graph (rollouts run under ``torch.no_grad()``): the learners that consume
+    them (TRPO, PPO, GAE) recompute what they differentiate, and a batch can be stored as it is.
 
     Examples:
         >>> from torchrl_mbrl.modules import gaussian_actor
@@ -143,7 +183,7 @@ class ImaginedCollector:
 
     def __init__(
         self,
-        env: ImaginedEnv,
+        env: ModelEnv,
         policy: ProbabilisticTensorDictSequential,
         *,
         num_rollouts: int,
@@ -155,9 +195,9 @@ class ImaginedCollector:
         compile: bool = False,
         total_batches: int = -1,
         seed: int | None = None,
-        observation_key: NestedKey = "observation",
-        action_key: NestedKey = "action",
-        member_key: NestedKey = "member_index",
+        observation_key: NestedKey | None = None,
+        action_key: NestedKey | None = None,
+        member_key: NestedKey | None = None,
     ):
         if num_rollouts < 1 or horizon < 1:
             raise ValueError(f"need num_rollouts >= 1 and horizon >= 1, got {num_rollouts} and {horizon}")
@@ -171,7 +211,11 @@ class ImaginedCollector:
         self.num_rollouts, self.horizon = num_rollouts, horizon
         self.start_sampler, self.member_mode = start_sampler, member_mode
         self.observation_clip, self.total_batches = observation_clip, total_batches
-        self.keys = (observation_key, action_key, member_key)
+        # the env's keys unless given: one key setting, on the model, flows through env and collector
+        self.keys = tuple(key if key is not None else getattr(env, name, default) for key, name, default in (
+            (observation_key, "observation_key", "observation"), (action_key, "action_key", "action"),
+            (member_key, "member_key", "member_index")))
+        action_key = self.keys[1]
         spec = env.full_action_spec[action_key]
         self._bounds = (spec.space.low, spec.space.high) if clip_actions and isinstance(spec, Bounded) else None
         self.generator = seeded_generator(seed)

@@ -5,6 +5,7 @@ Nothing here knows the MBBL suite; the suite (``torchrl_mbrl.suite``) is built o
 """
 from __future__ import annotations
 
+from torchrl_mbrl.compat import former_names
 from torchrl_mbrl.envs.definition import EnvDefinition, Simulator
 from torchrl_mbrl.envs.definition_env import DefinitionEnv
 from torchrl_mbrl.envs.derivatives import LINEARIZATIONS, Linearization, RewardExpansion, linearize, quadratize_reward
@@ -13,7 +14,11 @@ from torchrl_mbrl.envs.functional import RewardFunction, TerminationFunction
 from torchrl_mbrl.envs.ground_truth import GT_PROTOCOLS, GroundTruthDynamics, GroundTruthProtocol
 from torchrl_mbrl.envs.gymnasium_env import DefinitionGymnasiumEnv
 from torchrl_mbrl.envs.imagined import (
-    REWARD_OBSERVATIONS, TERMINATION_HANDLING, DynamicsModel, ImaginedEnv, TerminationHandling, tensor_callable,
+    REWARD_OBSERVATIONS, TERMINATION_HANDLING, DynamicsModel, ModelEnv, TerminationHandling, tensor_callable,
+)
+from torchrl_mbrl.envs.tasks import (
+    TASK_FORMS, ActionClip, Task, action_bounds, clip_actions, flat_float_env, get_task, register_env,
+    registered_envs, rescales_actions, task_problem, unregister_env, with_transforms,
 )
 from torchrl_mbrl.envs.transforms import (
     NOISE_DISTRIBUTIONS,
@@ -31,7 +36,9 @@ __all__ = [
     "LINEARIZATIONS",
     "NOISE_DISTRIBUTIONS",
     "REWARD_OBSERVATIONS",
+    "TASK_FORMS",
     "TERMINATION_HANDLING",
+    "ActionClip",
     "ActionNoise",
     "DefinitionEnv",
     "DynamicsModel",
@@ -40,19 +47,34 @@ __all__ = [
     "Episode",
     "GroundTruthDynamics",
     "GroundTruthProtocol",
-    "ImaginedEnv",
+    "ModelEnv",
     "Linearization",
     "ObservationNoise",
     "RewardExpansion",
     "RewardFunction",
     "Simulator",
+    "Task",
     "TerminationFunction",
     "TerminationHandling",
+    "action_bounds",
     "add_noise",
+    "clip_actions",
     "env_state_dict",
     "episode_tensordict",
+    "flat_float_env",
+    "get_task",
     "linearize",
     "load_env_state_dict",
     "tensor_callable",
     "quadratize_reward",
+    "register_env",
+    "rescales_actions",
+    "registered_envs",
+    "task_problem",
+    "unregister_env",
+    "with_transforms",
 ]
+
+
+# the former name of ModelEnv, for one release (torchrl.envs.model_based.ImaginedEnv is PILCO's mean/var env)
+__getattr__ = former_names(__name__, ImaginedEnv=("torchrl_mbrl.envs.ModelEnv", ModelEnv))

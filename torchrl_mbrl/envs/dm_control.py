@@ -1,10 +1,13 @@
 """dm_control tasks as flat-observation TorchRL envs, ready for the library's planners and world models."""
 from __future__ import annotations
 
+import difflib
+import functools
+
 import torch
 from torchrl.envs import CatTensors, Compose, DMControlEnv, DoubleToFloat, EnvBase, TransformedEnv
 
-__all__ = ["ResumableDMControlEnv", "dm_control_env", "parse_dm_control_name"]
+__all__ = ["ResumableDMControlEnv", "dm_control_env", "dm_control_step_limit", "parse_dm_control_name"]
 
 
 class ResumableDMControlEnv(DMControlEnv):
@@ -33,20 +36,45 @@ class ResumableDMControlEnv(DMControlEnv):
         self._env.task.random.set_state(state["random"])
 
 
+def _suite():
+    from torchrl_mbrl.extras import require
+
+    return require("dm_control.suite", "dmc", what="dmc:<domain>-<task> envs")
+
+
 def parse_dm_control_name(name: str) -> tuple[str, str]:
-    """``"cartpole-swingup"`` (or ``"dmc/cartpole-swingup"``) -> ``("cartpole", "swingup")``.
+    """``"cartpole-swingup"`` (or ``"dmc:cartpole-swingup"``, ``"dmc/cartpole-swingup"``) -> ``("cartpole", "swingup")``.
 
     Raises:
-        ValueError: not ``domain-task`` or not a dm_control suite task (naming the valid ones).
+        ValueError: not ``domain-task`` or not a dm_control suite task (naming the close matches and the valid ones).
+        ImportError: dm_control is not installed (naming the ``dmc`` extra).
     """
-    from dm_control import suite
-
-    body = name.removeprefix("dmc/")
+    suite = _suite()
+    body = name.removeprefix("dmc:").removeprefix("dmc/")
     domain, _, task = body.partition("-")
     if (domain, task) not in suite.ALL_TASKS:
-        valid = ", ".join(f"{d}-{t}" for d, t in suite.ALL_TASKS)
-        raise ValueError(f"unknown dm_control task {name!r}; valid (as dmc/<domain>-<task>): {valid}")
+        valid = [f"{d}-{t}" for d, t in suite.ALL_TASKS]
+        close = difflib.get_close_matches(body, valid, n=3)
+        hint = f" (did you mean {', '.join('dmc:' + c for c in close)}?)" if close else ""
+        raise ValueError(f"unknown dm_control task {name!r}{hint}; valid (as dmc:<domain>-<task>): {', '.join(valid)}")
     return domain, task
+
+
+@functools.cache
+def dm_control_step_limit(domain: str, task: str) -> int | None:
+    """Control steps per episode of a dm_control task (its time limit over its control timestep); ``None`` for a
+    task without a time limit. Loads the task once (no rendering).
+
+    Examples:
+        >>> dm_control_step_limit("cartpole", "swingup")
+        1000
+    """
+    env = _suite().load(domain, task)
+    try:
+        limit = env._step_limit  # dm_control's Environment: time_limit / control_timestep, inf when unlimited
+    finally:
+        env.close()
+    return None if limit == float("inf") else round(limit)
 
 
 def dm_control_env(

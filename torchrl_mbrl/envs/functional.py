@@ -2,7 +2,7 @@
 
 These evaluate exactly the functions the environment uses, batched over any leading dimensions and
 differentiable wherever the formula is (indicator bonuses have zero gradient). They follow the callable
-contract of :class:`~torchrl_mbrl.envs.ImaginedEnv`: ``reward(observation, action, next_observation)`` and
+contract of :class:`~torchrl_mbrl.envs.ModelEnv`: ``reward(observation, action, next_observation)`` and
 ``termination(next_observation)``.
 """
 from __future__ import annotations

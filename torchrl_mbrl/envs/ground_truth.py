@@ -29,7 +29,7 @@ class GroundTruthDynamics(TensorDictModuleBase):
     Args:
         definition: the environment (the suite's: ``torchrl_mbrl.suite.env_spec(name)``).
         num_threads: MuJoCo rollout threads (default: all cores).
-        protocol: how :meth:`~torchrl_mbrl.envs.ImaginedEnv.imagine` (the planners' path) simulates an
+        protocol: how :meth:`~torchrl_mbrl.envs.ModelEnv.imagine` (the planners' path) simulates an
             open-loop action sequence. ``"per_transition"`` (MBBL's): every transition from the observation
             before it, one simulator call per step. ``"whole_sequence"``: the state rebuilt from the start
             observation once, then the whole sequence simulated as one live episode would step it, warm start

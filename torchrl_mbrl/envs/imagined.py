@@ -6,12 +6,16 @@ with the keywords it declares in ``predict_keywords`` (``members``, ``generator`
 optional capabilities ``assign_members`` (TS-inf members kept for a rollout), ``predict_sequence`` with
 ``simulates_sequences`` (a whole open-loop sequence in one call) and ``distinct_particles`` (the particles that
 differ, for planners). The env reaches the model only through that contract, and gives its own collaborators
-(planners, :class:`~torchrl_mbrl.collectors.ImaginedCollector`) public hooks: :attr:`ImaginedEnv.generator`,
-:meth:`ImaginedEnv.autocast_context`, :meth:`ImaginedEnv.step_tensors`, :meth:`ImaginedEnv.imagine`,
-:meth:`ImaginedEnv.distinct_particles` and :func:`tensor_callable`.
+(planners, :class:`~torchrl_mbrl.collectors.ImaginedCollector`) public hooks: :attr:`ModelEnv.generator`,
+:meth:`ModelEnv.autocast_context`, :meth:`ModelEnv.step_tensors`, :meth:`ModelEnv.imagine`,
+:meth:`ModelEnv.distinct_particles` and :func:`tensor_callable`.
+
+``ImaginedEnv``, the former name of :class:`ModelEnv`, stays one release as a deprecated alias (TorchRL's
+``torchrl.envs.model_based.ImaginedEnv`` is another contract: PILCO's mean/variance env).
 """
 from __future__ import annotations
 
+import contextlib
 import warnings
 from collections.abc import Callable
 from typing import Literal, get_args
@@ -23,18 +27,25 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Categorical, Composite, TensorSpec, Unbounded
 from torchrl.envs import EnvBase
 from torchrl.envs.model_based import ModelBasedEnvBase
+from torchrl.envs.utils import RandomPolicy
 
+from torchrl_mbrl.compat import former_names
 from torchrl_mbrl.envs.model_protocol import DynamicsModel, MemberModel, ParticleModel, predict_keywords
 from torchrl_mbrl.seeding import generator as seeded_generator
 
 __all__ = [
-    "REWARD_OBSERVATIONS", "TERMINATION_HANDLING", "DynamicsModel", "ImaginedEnv", "TerminationHandling", "native_bfloat16",
+    "REWARD_OBSERVATIONS", "TERMINATION_HANDLING", "DynamicsModel", "ModelEnv", "TerminationHandling", "native_bfloat16",
     "tensor_callable",
 ]
+
 
 TerminationHandling = Literal["ignore", "mask", "penalty"]
 TERMINATION_HANDLING: tuple[str, ...] = get_args(TerminationHandling)
 REWARD_OBSERVATIONS = ("current", "next")
+
+_FLATTEN_FIX = ("flatten the observations into one float32 entry with torchrl_mbrl.envs.flat_float_env(env) or "
+                "TransformedEnv(env, CatTensors(in_keys=[...], out_key='observation')), or name the entry with "
+                "observation_key=...")
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 TerminationFn = Callable[[torch.Tensor], torch.Tensor]
@@ -77,7 +88,7 @@ def tensor_callable(module: TensorDictModuleBase) -> Callable[..., torch.Tensor 
     return module.module if plain else None
 
 
-class ImaginedEnv(ModelBasedEnvBase):
+class ModelEnv(ModelBasedEnvBase):
     """Rollouts of a dynamics model (a :class:`~torchrl_mbrl.envs.model_protocol.DynamicsModel`), rewarded and
     terminated by the given functions.
 
@@ -103,13 +114,32 @@ class ImaginedEnv(ModelBasedEnvBase):
       reward, a penalty of 1 is its "2x penalty").
 
     The observation and action specs are copied from a real ``env`` (its ``observation_key`` and action
-    entries, without its batch dimensions) or given as leaf specs. The env is unbatched, so it takes any
-    batch (population x particles): reset it with a TensorDict of start observations, e.g.
-    ``env.reset(TensorDict(observation=obs, batch_size=obs.shape[:-1]))``. Without one, starts are drawn
-    from ``start_observations`` (or zeros). Rollouts run the full ``max_steps`` for every row (finished rows
-    are never reset) and are differentiable end to end. :meth:`imagine` is the tensor-level fast path
-    planners use: the same math without TensorDicts. For the MBBL suite,
+    entries, without its batch dimensions) or given as leaf specs. The observation must be one flat float
+    entry in the model's dtype: a dict observation or float64 is refused at construction with the fix
+    (:func:`torchrl_mbrl.envs.flat_float_env`, TorchRL's ``CatTensors`` / ``DoubleToFloat``, or
+    ``observation_key=``). The env is unbatched, so it takes any batch (population x particles).
+
+    Start states: the observations of the TensorDict given to ``reset``, e.g.
+    ``env.reset(TensorDict(observation=obs, batch_size=obs.shape[:-1]))``; else ``start_observations``: draws
+    from a pool of observations, or the ``reset()`` of a real env given there (its true initial states; give
+    one of its own, since it is reset); else ``reset`` refuses, naming these fixes. It never makes up a start
+    (an all-zero observation is rarely a valid state), and never resets the ``env`` the specs come from,
+    which may be in the middle of an episode of the user's.
+
+    Rollouts run the full ``max_steps`` for every row (finished rows are never reset). They are detached by
+    default (``differentiable=False``): :meth:`rollout`, :meth:`step` and :meth:`imagine` run without an
+    autograd graph, the policy included in :meth:`rollout`, so their outputs can go straight into a replay
+    buffer (the MBPO pattern ``rb.extend(env.rollout(...))``) and planning pays for no graph.
+    ``differentiable=True`` keeps the graph end to end, through the model, the reward and the policy, for
+    learners that differentiate through imagined rollouts (SVG-style value gradients, PILCO-style policy
+    search). :meth:`step_tensors` follows the caller's grad mode either way. :meth:`imagine` is the
+    tensor-level fast path planners use: the same math without TensorDicts. For the MBBL suite,
     ``torchrl_mbrl.suite.imagined_env(model, name)`` fills reward, termination and specs from the name.
+
+    Keys: ``observation_key`` and ``action_key`` default to the model's (``EnsembleWorldModel(...,
+    observation_key=...)``), else ``"observation"`` and ``"action"``. A model with members (TS-inf) keeps
+    each row's member in ``member_key``: a state entry (``state_spec``), not an observation, carried from
+    ``reset`` through the rollout and returned in it, so a policy never sees it as an input.
 
     Args:
         model: the dynamics model.
@@ -122,20 +152,26 @@ class ImaginedEnv(ModelBasedEnvBase):
             the paper's scheme B). A learned reward head is unaffected.
         env: a real env to copy the specs from.
         observation_spec / action_spec: leaf specs of one observation and one action (instead of ``env``).
-        start_observations: ``(M, obs_dim)`` pool that argument-less resets draw from.
+        start_observations: what resets without start observations draw from: an ``(M, obs_dim)`` pool
+            (uniformly, from :attr:`generator`), or a real env whose ``reset()`` gives them (one reset per row
+            for an unbatched env, or one reset of an env of the requested batch).
+        differentiable: keep the autograd graph in :meth:`rollout`, :meth:`step` and :meth:`imagine`
+            (default False: detached, see above).
         autocast: run imagination (the model, and the reward and termination functions) under bfloat16
             autocast: the one switch for reduced-precision imagination; planners inherit it.
         seed: seeds the env's own generator: start observations, and the model's draws in :meth:`rollout`
             (default: a seed drawn from the global RNG, so ``torch.manual_seed`` fixes them). Its state
             travels with ``state_dict()``; it is :attr:`generator`.
         device: where specs and outputs live (default: the model's parameters' device, else CPU).
-        observation_key / action_key / member_key: the entries read and written.
+        observation_key / action_key: the entries read and written (default: the model's
+            ``observation_key`` / ``action_key`` where it has them, else ``"observation"`` / ``"action"``).
+        member_key: the state entry holding each row's member (models with members).
 
     Examples:
         >>> from torchrl_mbrl.envs import GroundTruthDynamics, RewardFunction
         >>> from torchrl_mbrl.suite import env_spec, make_env
         >>> pendulum = env_spec("Pendulum")
-        >>> env = ImaginedEnv(GroundTruthDynamics(pendulum), reward=RewardFunction(pendulum), env=make_env("Pendulum"))
+        >>> env = ModelEnv(GroundTruthDynamics(pendulum), reward=RewardFunction(pendulum), env=make_env("Pendulum"))
         >>> start = TensorDict(observation=torch.tensor([[1.0, 0.0, 0.0]]).expand(8, 3), batch_size=[8])
         >>> env.rollout(10, auto_reset=False, tensordict=env.reset(start))["next", "reward"].shape
         torch.Size([8, 10, 1])
@@ -153,12 +189,13 @@ class ImaginedEnv(ModelBasedEnvBase):
         env: EnvBase | None = None,
         observation_spec: TensorSpec | None = None,
         action_spec: TensorSpec | None = None,
-        start_observations: torch.Tensor | None = None,
+        start_observations: torch.Tensor | EnvBase | None = None,
+        differentiable: bool = False,
         autocast: bool = False,
         seed: int | None = None,
         device: torch.device | str | None = None,
-        observation_key: NestedKey = "observation",
-        action_key: NestedKey = "action",
+        observation_key: NestedKey | None = None,
+        action_key: NestedKey | None = None,
         member_key: NestedKey = "member_index",
     ):
         if termination_handling not in TERMINATION_HANDLING:
@@ -177,9 +214,21 @@ class ImaginedEnv(ModelBasedEnvBase):
             param = next(iter(model.parameters()), None)
             device = param.device if param is not None else torch.device("cpu")
         super().__init__(model, device=device)
+        # one key setting: the model's keys are the env's unless given here
+        if observation_key is None:
+            observation_key = getattr(model, "observation_key", "observation")
+        if action_key is None:
+            action_key = getattr(model, "action_key", "action")
         self._obs_key, self._act_key, self._member_key = observation_key, action_key, member_key
         obs_leaf, act_leaf = self._leaf_specs(env, observation_spec, action_spec)
+        self._check_dtypes(model, obs_leaf, act_leaf)
         self.observation_dim, self.action_dim = obs_leaf.shape[-1], act_leaf.shape[-1]
+        self.differentiable = bool(differentiable)
+        # a real env that resets draw from, kept out of the module tree (not in state_dict, not moved by .to())
+        self.__dict__["_start_env"] = start_observations if isinstance(start_observations, EnvBase) else None
+        if self._start_env is not None:
+            self._real_entry(self._start_env.observation_spec, observation_key, "observation")
+            start_observations = None
 
         self._predict_kwargs = predict_keywords(model)
         self._uses_members = isinstance(model, MemberModel)
@@ -214,10 +263,10 @@ class ImaginedEnv(ModelBasedEnvBase):
         # unseeded, the env's draws follow the global RNG's seed rather than the generator's fixed default
         self._generator = seeded_generator(seed, self.device)
 
-        obs_spec = {observation_key: obs_leaf}
-        if self._uses_members:
-            obs_spec[member_key] = Unbounded((), dtype=torch.long, device=self.device)
-        self.observation_spec = Composite(obs_spec, device=self.device)
+        self.observation_spec = Composite({observation_key: obs_leaf}, device=self.device)
+        if self._uses_members:  # state, not observation: carried through the rollout, never a policy input
+            self.state_spec = Composite(
+                {member_key: Unbounded((), dtype=torch.long, device=self.device)}, device=self.device)
         self.action_spec = Composite({action_key: act_leaf}, device=self.device)
         self.reward_spec = Unbounded((1,), dtype=torch.float32, device=self.device)
         flag = Categorical(2, (1,), dtype=torch.bool, device=self.device)
@@ -230,8 +279,8 @@ class ImaginedEnv(ModelBasedEnvBase):
             if observation_spec is not None or action_spec is not None:
                 raise ValueError("pass either env= or observation_spec= / action_spec=, not both")
             dims = len(env.batch_size)
-            observation_spec = env.observation_spec[self._obs_key]
-            action_spec = env.full_action_spec[self._act_key]
+            observation_spec = self._real_entry(env.observation_spec, self._obs_key, "observation")
+            action_spec = self._real_entry(env.full_action_spec, self._act_key, "action")
         elif observation_spec is None or action_spec is None:
             raise ValueError("the imagined env needs its specs: pass env= (a real env to copy them from) or "
                              "both observation_spec= and action_spec=")
@@ -239,6 +288,10 @@ class ImaginedEnv(ModelBasedEnvBase):
             dims = 0
 
         def strip(spec: TensorSpec) -> TensorSpec:
+            if isinstance(spec, Composite):
+                raise TypeError(
+                    f"the observation {self._obs_key!r} is a dict of entries {list(spec.keys(True, True))}; the model "
+                    f"reads one flat tensor: {_FLATTEN_FIX}")
             shape, kind = spec.shape[dims:], spec.dtype
             if len(shape) != 1:
                 raise ValueError(f"expected flat (dim,) observation and action specs, got shape {tuple(shape)}")
@@ -251,6 +304,28 @@ class ImaginedEnv(ModelBasedEnvBase):
             return Unbounded(shape, dtype=kind, device=self.device)
 
         return strip(observation_spec), strip(action_spec)
+
+    @staticmethod
+    def _real_entry(spec: Composite, key: NestedKey, what: str) -> TensorSpec:
+        """``spec[key]`` of a real env, or a one-line error naming the key, the entries there and the fix."""
+        if key in spec.keys(True):
+            return spec[key]
+        present = list(spec.keys(True, True))
+        if what == "observation":
+            raise KeyError(f"the real env has no observation {key!r} (its observations: {present}): {_FLATTEN_FIX}")
+        raise KeyError(f"the real env has no action {key!r} (its actions: {present}); name it with action_key=...")
+
+    def _check_dtypes(self, model, observation: TensorSpec, action: TensorSpec) -> None:
+        """Refuse float observations or actions in another dtype than the model's weights (float64 from
+        dm_control or Gymnasium reaching a float32 network fails deep inside, naming nothing)."""
+        dtype = next((p.dtype for p in model.parameters() if p.is_floating_point()), None) if isinstance(
+            model, torch.nn.Module) else None
+        self._model_dtype = dtype
+        for what, spec in (("observations", observation), ("actions", action)):
+            if dtype is not None and spec.dtype.is_floating_point and spec.dtype != dtype:
+                raise TypeError(
+                    f"the {what} are {spec.dtype} but the model computes in {dtype}: cast them on the real env "
+                    "with TorchRL's DoubleToFloat() transform, or build it through torchrl_mbrl.envs.flat_float_env(env)")
 
     def _as_transition_fn(self, fn, what: str) -> Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]:
         """``(obs, action, next_obs) -> tensor`` from a callable or a TensorDictModule over those keys."""
@@ -288,7 +363,10 @@ class ImaginedEnv(ModelBasedEnvBase):
         batch = tensordict.batch_size if tensordict is not None else torch.Size([])
         obs = None if tensordict is None else tensordict.get(self._obs_key, None)
         if obs is None:
-            obs = self._draw_starts(batch)
+            obs = self._draw_starts(batch, tensordict)
+        elif self._model_dtype is not None and obs.dtype != self._model_dtype:
+            raise TypeError(f"the start observations {self._obs_key!r} are {obs.dtype} but the model computes in "
+                            f"{self._model_dtype}: cast them (obs.float(), or TorchRL's DoubleToFloat() on the real env)")
         out = TensorDict({self._obs_key: obs.to(self.device)}, batch_size=batch, device=self.device)
         if self._uses_members:
             members = None if tensordict is None else tensordict.get(self._member_key, None)
@@ -300,8 +378,10 @@ class ImaginedEnv(ModelBasedEnvBase):
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        obs = tensordict.get(self._obs_key)
-        action = tensordict.get(self._act_key)
+        obs = tensordict.get(self._obs_key, None)
+        action = tensordict.get(self._act_key, None)
+        if obs is None or action is None:
+            self._missing(tensordict, self._obs_key if obs is None else self._act_key)
         members = tensordict.get(self._member_key, None) if self._uses_members else None
         prev = tensordict.get("terminated", None)
         with self.autocast_context(obs.device):
@@ -325,8 +405,39 @@ class ImaginedEnv(ModelBasedEnvBase):
         return tensordict  # imagined rows run to max_steps; "mask" keeps finished rows done
 
     def rollout(self, max_steps: int, policy=None, *args, break_when_any_done: bool = False, **kwargs):
-        """``EnvBase.rollout`` that, by default, runs every row for ``max_steps`` (see the class doc)."""
-        return super().rollout(max_steps, policy, *args, break_when_any_done=break_when_any_done, **kwargs)
+        """``EnvBase.rollout`` that, by default, runs every row for ``max_steps`` and builds no autograd graph,
+        the policy's included (``differentiable=False``; see the class doc).
+
+        The env takes any batch: a ``RandomPolicy(env.action_spec)`` draws one action per row of the start
+        TensorDict, like ``policy=None``."""
+        start = kwargs.get("tensordict")
+        batch = start.batch_size if start is not None else torch.Size([])
+        if isinstance(policy, RandomPolicy) and batch and policy.action_spec.shape == self.action_spec.shape:
+            # the spec describes one row; TorchRL's RandomPolicy would draw a single action for the whole batch
+            policy = RandomPolicy(policy.action_spec.expand(*batch, *policy.action_spec.shape))
+        grad = contextlib.nullcontext() if self.differentiable else torch.no_grad()
+        try:
+            with grad:
+                return super().rollout(max_steps, policy, *args, break_when_any_done=break_when_any_done, **kwargs)
+        except RuntimeError as err:
+            if "batch dimension mismatch" not in str(err) or not batch:
+                raise
+            raise RuntimeError(
+                f"{err} This env is unbatched and takes the start TensorDict's batch {tuple(batch)}: the policy must "
+                "act on every row of it (a policy built on env.action_spec draws one action: expand the spec, "
+                "env.action_spec.expand(*batch, *env.action_spec.shape), or pass policy=None)") from err
+
+    def step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """``EnvBase.step``, without an autograd graph unless ``differentiable=True``."""
+        if self.differentiable or not torch.is_grad_enabled():
+            return super().step(tensordict)
+        with torch.no_grad():
+            return super().step(tensordict)
+
+    def _missing(self, tensordict: TensorDictBase, key: NestedKey):
+        what = "observation_key" if key == self._obs_key else "action_key"
+        raise KeyError(f"the imagined env reads {key!r}, missing from the tensordict (keys: "
+                       f"{list(tensordict.keys(True, True))}); set the entry's name with {type(self).__name__}(..., {what}=...)")
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:
@@ -363,8 +474,17 @@ class ImaginedEnv(ModelBasedEnvBase):
 
         Returns:
             ``(*B,)`` returns (sum over steps of ``gamma^t r_t`` under the termination handling), and the
-            trajectory if asked for.
+            trajectory if asked for; without an autograd graph unless the env is ``differentiable``.
         """
+        if not self.differentiable and torch.is_grad_enabled():
+            with torch.no_grad():
+                return self._imagine(observation, actions, gamma, members, generator, return_trajectory)
+        return self._imagine(observation, actions, gamma, members, generator, return_trajectory)
+
+    def _imagine(self, observation, actions, gamma, members, generator, return_trajectory):
+        if self._model_dtype is not None and observation.dtype != self._model_dtype:
+            raise TypeError(f"the observations are {observation.dtype} but the model computes in {self._model_dtype}: "
+                            "cast them (obs.float(), or TorchRL's DoubleToFloat() on the real env)")
         batch = observation.shape[:-1]
         if actions.shape[:-2] != batch or actions.shape[-1] != self.action_dim:
             raise ValueError(
@@ -403,6 +523,20 @@ class ImaginedEnv(ModelBasedEnvBase):
         return returns, trajectory
 
     # ---- hooks for planners and rollout sources -------------------------------------------------------------
+    @property
+    def observation_key(self) -> NestedKey:
+        """The observation entry read and written (``("next", observation_key)`` after a step)."""
+        return self._obs_key
+
+    @property
+    def action_key(self) -> NestedKey:
+        return self._act_key
+
+    @property
+    def member_key(self) -> NestedKey:
+        """The state entry holding each row's member (models with members only)."""
+        return self._member_key
+
     @property
     def generator(self) -> torch.Generator:
         """The env's own stream (start draws, and the model's draws in :meth:`rollout`); rollout sources that run
@@ -471,10 +605,38 @@ class ImaginedEnv(ModelBasedEnvBase):
             return next_obs, reward, hit
         return next_obs, reward * (~prev_terminated).to(reward.dtype), prev_terminated | hit
 
-    def _draw_starts(self, batch: torch.Size) -> torch.Tensor:
-        if self.start_observations is None:
-            return torch.zeros((*batch, self.observation_dim), device=self.device)
-        idx = torch.randint(
-            self.start_observations.shape[0], tuple(batch), generator=self._generator, device=self.device
-        )
-        return self.start_observations[idx]
+    def _draw_starts(self, batch: torch.Size, given: TensorDictBase | None = None) -> torch.Tensor:
+        """Start observations for a reset without them: the pool, else the real env's resets, else an error."""
+        if self.start_observations is not None:
+            idx = torch.randint(
+                self.start_observations.shape[0], tuple(batch), generator=self._generator, device=self.device
+            )
+            return self.start_observations[idx]
+        env = self._start_env
+        if env is None:
+            given_keys = "" if given is None or given.is_empty() else (
+                f"; the tensordict given holds {list(given.keys(True, True))} and no {self._obs_key!r} "
+                "(observation_key= sets the name)")
+            raise ValueError(
+                f"{type(self).__name__}.reset() has no start observations{given_keys}: pass them, "
+                f"env.reset(TensorDict({{{self._obs_key!r}: obs}}, batch_size=obs.shape[:-1])), or build the env with "
+                "start_observations= an (M, obs_dim) pool or a real env of its own (its reset() gives the starts)")
+        real_batch = tuple(env.batch_size)
+        with torch.no_grad():
+            if real_batch == tuple(batch):
+                obs = env.reset().get(self._obs_key)
+            elif not real_batch:
+                obs = torch.stack([env.reset().get(self._obs_key) for _ in range(batch.numel())])
+            else:
+                raise ValueError(
+                    f"the real env's batch {real_batch} cannot give starts for a batch {tuple(batch)}: reset with "
+                    "start observations, or build the env with start_observations=")
+        if self._model_dtype is not None and obs.dtype != self._model_dtype:
+            raise TypeError(f"the start env's observations are {obs.dtype} but the model computes in "
+                            f"{self._model_dtype}: cast them on that env with TorchRL's DoubleToFloat() transform, or "
+                            "build it through torchrl_mbrl.envs.flat_float_env(env)")
+        return obs.reshape(*batch, self.observation_dim).to(self.device)
+
+
+# the former name, for one release: it clashed with torchrl.envs.model_based.ImaginedEnv (PILCO's mean/var env)
+__getattr__ = former_names(__name__, ImaginedEnv=("torchrl_mbrl.envs.ModelEnv", ModelEnv))

@@ -1,4 +1,4 @@
-"""The dynamics-model contract that :class:`~torchrl_mbrl.envs.ImaginedEnv` and the planners rely on.
+"""The dynamics-model contract that :class:`~torchrl_mbrl.envs.ModelEnv` and the planners rely on.
 
 A model is a ``torch.nn.Module`` (the imagined env follows its parameters' device and moves it with itself) that
 needs only ``predict``; each further capability is its own protocol, found by what the model has:

@@ -331,7 +331,7 @@ class SparseGPWorldModel(TensorDictModuleBase):
     The first :meth:`fit` starts from GPflow's defaults (unit lengthscales, signal and noise variance) with the
     inducing inputs at the data (padded with standard-normal rows when there are fewer points than inducing
     inputs) or at their k-means centres; later fits warm-start from the last one. :meth:`forward` writes the mean
-    next observation (an ``ImaginedEnv`` can step on it); :meth:`moment_match` gives the delta's moments at a
+    next observation (an ``ModelEnv`` can step on it); :meth:`moment_match` gives the delta's moments at a
     Gaussian ``[o, a]``.
 
     Args:

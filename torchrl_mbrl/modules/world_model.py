@@ -41,7 +41,7 @@ class EnsembleWorldModel(TensorDictModuleBase):
     The PETS model classes are ``num_members`` x ``probabilistic``: D (1, False), DE (K, False), P (1, True),
     PE (K, True). ``sample_aleatoric`` draws each member's prediction from its Gaussian (P/PE); off, the
     member means are used. Predictions are returned in the input's dtype; reduced precision is the caller's
-    choice (``ImaginedEnv(..., autocast=True)`` runs them under bfloat16 autocast).
+    choice (``ModelEnv(..., autocast=True)`` runs them under bfloat16 autocast).
 
     With ``learn_reward=True`` each member has one more output, the reward ``r(o_t, a_t)``, trained with the
     dynamics loss (whitened like the deltas) and propagated like them; :meth:`predict` then returns it on
@@ -58,6 +58,9 @@ class EnsembleWorldModel(TensorDictModuleBase):
         whiten_targets: predict whitened deltas (and rewards); False: raw ones.
         observation_key / action_key: the entries read.
         next_observation_key / reward_key: the entries written (the reward with ``learn_reward`` only).
+            These four are the model's keys for its :class:`~torchrl_mbrl.trainers.DynamicsTrainer`, its
+            default :class:`~torchrl_mbrl.objectives.DynamicsLoss` and :class:`~torchrl_mbrl.envs.ModelEnv`
+            too: a rename here is the only one needed.
         member_key: the entry holding each row's member for ``"fixed_model"``: optional (``optional_in_keys``,
             read if present, else :meth:`assign_members`).
 
@@ -117,6 +120,9 @@ class EnsembleWorldModel(TensorDictModuleBase):
         self.propagation = propagation
         self.sample_aleatoric = sample_aleatoric
         self.member_key = member_key
+        # the one place a key rename is made: DynamicsTrainer, DynamicsLoss and ModelEnv read these
+        self.observation_key, self.action_key = observation_key, action_key
+        self.next_observation_key, self.reward_key = next_observation_key, reward_key
         self.in_keys = [observation_key, action_key]  # what a call requires
         self.optional_in_keys = [member_key]  # read for "fixed_model" when present, else assigned
         self.out_keys = [next_observation_key] + ([reward_key] if self.learns_reward else [])

@@ -27,6 +27,15 @@ def _get(tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
     return value
 
 
+def _model_keys(loss: LossModule, model: torch.nn.Module, names: tuple[str, ...]) -> None:
+    """Read the model's keys (``EnsembleWorldModel(..., observation_key=...)``) into the loss's, so a rename
+    made on the model needs no ``set_keys``; keys set on the loss afterwards still win."""
+    renamed = {name: getattr(model, f"{name}_key") for name in names if hasattr(model, f"{name}_key")}
+    renamed = {name: key for name, key in renamed.items() if key != getattr(loss.default_keys, name)}
+    if renamed:
+        loss.set_keys(**renamed)
+
+
 def _regularisers(model: EnsembleWorldModel, logvar_bound_coeff: float, out: dict) -> None:
     out["loss_weight_decay"] = model.net.weight_decay_loss()
     if model.probabilistic:
@@ -47,6 +56,9 @@ class DynamicsLoss(LossModule):
 
     Returns a TensorDict with ``loss_dynamics``, ``loss_weight_decay``, ``loss_logvar_bounds``
     (probabilistic only) to be summed, and the detached diagnostic ``mse`` (mean over members).
+
+    The entries read are the model's keys (``EnsembleWorldModel(..., observation_key="obs")`` reads ``"obs"``);
+    ``set_keys`` overrides them.
 
     Args:
         model: the world model to fit.
@@ -91,6 +103,7 @@ class DynamicsLoss(LossModule):
         self.model = model
         self.loss_type = ("nll" if model.probabilistic else "mse") if loss_type == "auto" else loss_type
         self.logvar_bound_coeff = logvar_bound_coeff
+        _model_keys(self, model, ("observation", "action", "next_observation", "reward"))
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -171,6 +184,7 @@ class MultiStepDynamicsLoss(LossModule):
             raise ValueError("MultiStepDynamicsLoss fits the dynamics only; train a model with a reward head with DynamicsLoss")
         self.model = model
         self.logvar_bound_coeff = logvar_bound_coeff
+        _model_keys(self, model, ("observation", "action", "next_observation"))
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass

@@ -18,8 +18,10 @@ from typing import Callable
 
 import torch
 from tensordict.utils import NestedKey
+from torchrl.envs import EnvBase
 
 from torchrl_mbrl.envs.derivatives import linearization_method, linearize, model_dtype, quadratize_reward
+from torchrl_mbrl.envs.model_protocol import DynamicsModel
 from torchrl_mbrl.planners.base import PlannerBase
 from torchrl_mbrl.planners.lqr import DampingSchedule, closed_loop_rollout, line_search, lqr_backward
 
@@ -45,8 +47,16 @@ class ILQRPlanner(PlannerBase):
     instead of being warm-started. A row whose every candidate runs into non-finite values acts on the one that
     stays finite longest; a row where none has a finite first step (a model NaN everywhere) raises ``ValueError``.
 
+    iLQG needs the derivatives of the dynamics and of the reward, which an env's ``step`` does not offer, so the
+    planner takes the model and the reward themselves, not an env: for the project's
+    :class:`~torchrl_mbrl.envs.ModelEnv`, its ``world_model`` and a ``reward(observation, action)``; for a
+    TorchRL model env, a module with ``predict`` over the same network. An env, or anything without
+    ``predict``, raises ``TypeError`` (:class:`~torchrl_mbrl.planners.MPCPlanner` plans on any model env).
+
     Args:
-        model: dynamics with ``predict(observation, action) -> next_observation``.
+        model: dynamics with ``predict(observation, action) -> next_observation`` (a
+            :class:`~torchrl_mbrl.envs.model_protocol.DynamicsModel`), differentiable in torch or through
+            finite differences (``linearization``).
         reward: ``r(observation, action) -> (..., 1)`` (or ``(...)``), differentiable (the suite's
             :class:`~torchrl_mbrl.envs.RewardFunction`).
         action_spec: a bounded spec: candidates are drawn uniformly within it, actions clipped to it.
@@ -113,6 +123,14 @@ class ILQRPlanner(PlannerBase):
                              f"{backtrack_decay}, {accept_ratio}, {fd_eps}, {initial_multiplier}")
         if backward_budget is not None and backward_budget < 1:
             raise ValueError(f"backward_budget must be >= 1 or None, got {backward_budget}")
+        if isinstance(model, EnvBase) or not isinstance(model, DynamicsModel):
+            got = f"{type(model).__name__} (a TorchRL env: its step offers no derivatives)" if isinstance(model, EnvBase) \
+                else f"{type(model).__name__} (no predict method)"
+            raise TypeError(
+                "ILQRPlanner differentiates a dynamics model: pass model= with predict(observation, action) -> "
+                f"next_observation (a DynamicsModel, e.g. a ModelEnv's world_model) and a differentiable "
+                f"reward(observation, action), got {got}; MPCPlanner plans on an env"
+            )
         linearization = linearization_method(model, linearization)  # fails early on an impossible choice
         dtype = dtype or model_dtype(model)
         super().__init__(action_spec, dtype=dtype, seed=seed, observation_key=observation_key,

@@ -4,17 +4,58 @@ from __future__ import annotations
 import warnings
 
 import torch
+from tensordict import TensorDict
 from tensordict.utils import NestedKey
+from torchrl.data import TensorSpec
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import step_mdp
 
-from torchrl_mbrl.envs.imagined import ImaginedEnv
 from torchrl_mbrl.planners.base import PlannerBase
 from torchrl_mbrl.planners.optimizers import CEMOptimizer, RandomShootingOptimizer
 
-__all__ = ["MPCPlanner"]
+__all__ = ["MPCPlanner", "has_fast_path", "planning_action_spec"]
+
+PLANNING_ENVS = ("the project's ModelEnv (fast path) or a TorchRL EnvBase that is not batch-locked "
+                 "(env.batch_locked is False)")
+
+
+def has_fast_path(env) -> bool:
+    """Whether ``env`` offers the tensor-level planning path: ``imagine(observation, actions, generator=...)``
+    returning the ``(*B,)`` returns of open-loop sequences (the project's ModelEnv, or anything with the same
+    method); every other model env is planned through ``env.step``."""
+    return callable(getattr(env, "imagine", None))
+
+
+def check_planning_env(env, planner: str) -> bool:
+    """``True`` for the fast path, ``False`` for the ``env.step`` path; a ``TypeError`` naming what is needed for
+    anything else (an object that is not a TorchRL env, a batch-locked env such as a real ``GymEnv``, or an env
+    with batch dimensions of its own, which cannot take a batch of candidates)."""
+    if has_fast_path(env):
+        return True
+    what = f"{planner} plans on a model env: {PLANNING_ENVS}"
+    if not isinstance(env, EnvBase):
+        raise TypeError(f"{what}, got {type(env).__name__} (not a TorchRL EnvBase)")
+    if env.batch_locked:
+        raise TypeError(f"{what}, got {type(env).__name__} (batch-locked)")
+    if env.batch_size != torch.Size([]):
+        raise TypeError(f"{what} with batch_size=[] (so it takes any batch of candidates), got {type(env).__name__} "
+                        f"with batch_size={list(env.batch_size)}")
+    return False
+
+
+def planning_action_spec(env, action_key: NestedKey) -> TensorSpec:
+    """The spec of the action a planner writes: the env's ``full_action_spec[action_key]``, else (a fast-path env
+    whose action entry has another name) its single ``action_spec``."""
+    if action_key in env.full_action_spec.keys(True, True):
+        return env.full_action_spec[action_key]
+    if has_fast_path(env):
+        return env.action_spec
+    raise ValueError(f"the planner writes action_key={action_key!r}, which {type(env).__name__} does not take; its "
+                     f"actions: {list(env.full_action_spec.keys(True, True))}")
 
 
 class MPCPlanner(PlannerBase):
-    """Plan ``horizon`` steps on an :class:`~torchrl_mbrl.envs.ImaginedEnv` and act with the first action.
+    """Plan ``horizon`` steps on a model env and act with the first action.
 
     The objective of a candidate sequence is its imagined return (the env's reward and termination
     handling), averaged over ``num_particles`` particles; the sampling ``optimizer`` (random shooting or
@@ -33,14 +74,33 @@ class MPCPlanner(PlannerBase):
     Every random draw of a plan (the optimiser's samples and the model's TS-1 members and noise) comes from
     the planner's generator, so ``seed`` fixes planning. Reduced precision is the env's ``autocast``.
 
+    Two kinds of env are planned on, told apart by what they offer:
+
+    * the project's :class:`~torchrl_mbrl.envs.ModelEnv` (anything with its ``imagine`` method): the
+      tensor-level fast path above, with the env's termination handling, ``distinct_particles`` and the
+      planner's generator driving the model;
+    * any other TorchRL ``EnvBase`` that is not batch-locked and has ``batch_size=[]`` (e.g. a user's
+      ``torchrl.envs.model_based.ModelBasedEnvBase`` subclass): every candidate's particles start from the
+      observation, written at ``observation_key`` into a TensorDict of batch ``(*B, N, P)`` (no reset, as
+      TorchRL's ``CEMPlanner``), and ``env.step`` runs ``horizon`` times with the candidates' actions at
+      ``action_key`` (in the spec's dtype), ``step_mdp`` between steps. A candidate's return is the sum of
+      its ``("next", env.reward_key)`` entries up to and including the first step whose ``done`` is set
+      (termination or truncation: later rewards, even non-finite ones, count 0; the fast path's ``"mask"``),
+      averaged over particles. The step must compute from the observation and the action alone (the planner
+      has no other state to give it); its random draws are the env's own, not the planner's generator.
+
+    Anything else (a real, batch-locked env such as ``GymEnv``, or an object that is not an env) raises
+    ``TypeError``. In both paths the action bounds are the env's ``Bounded`` action spec at ``action_key``.
+
     Args:
-        env: the imagined env (learned or ground-truth model).
+        env: the model env (learned or ground-truth model), as above.
         optimizer: a :class:`RandomShootingOptimizer` or :class:`CEMOptimizer`.
         horizon: planning horizon H.
         num_particles: particles per candidate.
         warm_start: shift-and-reuse the previous solution (CEM).
         seed: seeds the planner's generator (``None``: the global RNG).
-        observation_key / action_key: the entries read and written.
+        observation_key / action_key: the entries read and written; by default the env's (a ModelEnv's come from
+            its model), else ``"observation"`` and ``"action"``.
         is_init_key: the optional entry flagging the rows that start an episode (in ``optional_in_keys``).
 
     Examples:
@@ -54,21 +114,29 @@ class MPCPlanner(PlannerBase):
 
     def __init__(
         self,
-        env: ImaginedEnv,
+        env: EnvBase,
         optimizer: CEMOptimizer | RandomShootingOptimizer,
         *,
         horizon: int = 30,
         num_particles: int = 1,
         warm_start: bool = True,
         seed: int | None = None,
-        observation_key: NestedKey = "observation",
-        action_key: NestedKey = "action",
+        observation_key: NestedKey | None = None,
+        action_key: NestedKey | None = None,
         is_init_key: NestedKey = "is_init",
     ):
         if horizon < 1 or num_particles < 1:
             raise ValueError(f"need horizon >= 1 and num_particles >= 1, got {horizon} and {num_particles}")
-        super().__init__(env.action_spec, seed=seed, observation_key=observation_key, action_key=action_key,
+        self.fast_path = check_planning_env(env, type(self).__name__)
+        # the keys of the env (a ModelEnv takes them from its model) unless given: one rename flows everywhere
+        if observation_key is None:
+            observation_key = getattr(env, "observation_key", "observation")
+        if action_key is None:
+            action_key = getattr(env, "action_key", "action")
+        action_spec = planning_action_spec(env, action_key)
+        super().__init__(action_spec, seed=seed, observation_key=observation_key, action_key=action_key,
                          is_init_key=is_init_key)
+        self._action_dtype = action_spec.dtype
         self.env = env
         self.optimizer = optimizer
         self.horizon, self.num_particles = horizon, num_particles
@@ -90,13 +158,18 @@ class MPCPlanner(PlannerBase):
     # ---- the objective ------------------------------------------------------------------------------------
     def _distinct_particles(self) -> torch.Tensor | None:
         """The model's weights of distinct particles (its documented contract), or None: evaluate all."""
-        if self.num_particles == 1:
+        distinct = getattr(self.env, "distinct_particles", None)
+        if self.num_particles == 1 or distinct is None:
             return None
-        return self.env.distinct_particles(self.num_particles)
+        return distinct(self.num_particles)
 
     def _returns(self, observation: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
         """``(*B, D)``, ``(*B, N, H, A) -> (*B, N)`` mean imagined return over particles (the last batch
         dimension of the imagined rollouts, as ``distinct_particles`` expects)."""
+        if not self.fast_path:
+            returns = self._stepped_returns(observation, candidates)
+            self._count_nonfinite(returns)
+            return returns
         n = candidates.shape[-3]
         weights = self._distinct_particles()
         particles = self.num_particles if weights is None else weights.numel()
@@ -107,6 +180,33 @@ class MPCPlanner(PlannerBase):
         returns = returns.mean(-1) if weights is None else (returns * weights.to(returns)).sum(-1)
         self._count_nonfinite(returns)
         return returns
+
+    def _stepped_returns(self, observation: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+        """The returns ``(*B, N)`` of the ``env.step`` path (see the class doc): one batch ``(*B, N, P)`` of
+        every candidate's particles, stepped ``horizon`` times; the only loop is over time."""
+        env, horizon = self.env, candidates.shape[-2]
+        batch = (*candidates.shape[:-2], self.num_particles)
+        device = env.device if env.device is not None else observation.device
+        obs = observation[..., None, None, :].expand(*batch, observation.shape[-1]).to(device).contiguous()
+        actions = candidates.unsqueeze(-3).expand(*batch, *candidates.shape[-2:]).to(device, self._action_dtype)
+        state = TensorDict({self.in_keys[0]: obs}, batch_size=batch, device=device)
+        reward_key = ("next", env.reward_key)  # one reward entry: TorchRL raises naming them otherwise
+        done_keys = [("next", key) for key in env.done_keys if (key if isinstance(key, str) else key[-1]) == "done"]
+        returns = torch.zeros(batch, device=device)
+        running = torch.ones(batch, dtype=torch.bool, device=device)
+        for t in range(horizon):
+            state.set(self.out_keys[0], actions[..., t, :])
+            state = env.step(state)
+            reward = state.get(reward_key)
+            if reward.shape[len(batch):].numel() != 1:
+                raise ValueError(f"MPCPlanner sums one reward per step: {type(env).__name__} wrote {reward_key} of "
+                                 f"shape {tuple(reward.shape)} for a batch {batch}")
+            # where, not a product: a reward after the end (NaN, say) must not reach the return
+            returns = returns + torch.where(running, reward.reshape(batch).to(returns.dtype), 0.0)
+            for key in done_keys:
+                running = running & ~state.get(key).reshape(*batch, -1).any(-1)
+            state = step_mdp(state, exclude_action=True)
+        return returns.mean(-1).to(observation.device)
 
     def _count_nonfinite(self, returns: torch.Tensor) -> None:
         bad = int((~torch.isfinite(returns)).sum())

@@ -8,6 +8,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from torchrl_mbrl.extras import require
 from torchrl_mbrl.recipe.help import settings_help
 from torchrl_mbrl.recipe.overrides import apply_env_overrides, command_line_keys
 from torchrl_mbrl.recipe.settings import RunSettings, check_config, exit_on_config_error
@@ -82,7 +83,7 @@ def recipe_main(train: Callable[[Any], Any], schema: type[RunSettings], script: 
             print(settings_help(schema, folder / f"{chosen}.yaml", usage=usage, about=about, variants=variants,
                                 default_variant=config_name, env_overrides=overrides))
             return
-        import hydra  # only here: configure (the harness's way in) does without it
+        hydra = require("hydra", "recipes", what="a recipe's command line")  # only here: configure does without it
 
         hydra.main(config_path=str(folder), config_name=config_name, version_base=None)(run)()
 

@@ -1,6 +1,6 @@
 """The settings recipe families share, each a :class:`~torchrl_mbrl.recipe.RunSettings` subclass a recipe's own
 schema extends: the replay learners, the on-policy learners and the Dyna loop. Their keys reach the constructors
-through :func:`~torchrl_mbrl.recipe.options` (``PPOTrainer(actor, critic, **options(cfg, PPOTrainer))``)."""
+through :func:`~torchrl_mbrl.recipe.options` (``PPOUpdater(actor, critic, **options(cfg, PPOUpdater))``)."""
 from __future__ import annotations
 
 import math
@@ -81,7 +81,7 @@ class OnPolicySettings(RunSettings):
 
 @dataclass
 class ClipPPOSettings(OnPolicySettings):
-    """The PPO update's keys (the PPO recipe, MB-MF's fine-tuning phase): :class:`~torchrl_mbrl.trainers.PPOTrainer`."""
+    """The PPO update's keys (the PPO recipe, MB-MF's fine-tuning phase): :class:`~torchrl_mbrl.trainers.PPOUpdater`."""
 
     clip_epsilon: float = setting(gt=0)
     lr: float = setting(gt=0)

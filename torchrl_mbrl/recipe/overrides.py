@@ -6,7 +6,9 @@ import os
 from collections.abc import Iterable, MutableMapping
 from pathlib import Path
 
-import yaml
+from torchrl_mbrl.extras import require
+
+yaml = require("yaml", "recipes", what="torchrl_mbrl.recipe")
 
 __all__ = ["apply_env_overrides", "command_line_keys"]
 

@@ -31,9 +31,13 @@ from dataclasses import dataclass
 from typing import Any, TypeVar, Union, get_args, get_origin, get_type_hints
 
 import torch
-from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from torchrl_mbrl.envs.tasks import TASK_FORMS, task_problem
+from torchrl_mbrl.extras import require
 from torchrl_mbrl.record import LOGGERS, RunSetupError
+
+_omegaconf = require("omegaconf", "recipes", what="torchrl_mbrl.recipe")
+DictConfig, ListConfig, OmegaConf = _omegaconf.DictConfig, _omegaconf.ListConfig, _omegaconf.OmegaConf
 
 __all__ = ["ConfigError", "Rule", "RunSettings", "check_config", "describe_devices", "describe_rule",
            "exit_on_config_error", "host_checks", "host_checks_enabled", "options", "rule_of", "setting"]
@@ -66,6 +70,7 @@ class Rule:
     valid_text: str = ""
     required: bool | Callable[[Any], str | None] = True
     option: Callable[[Any], Any] | None = None
+    problem: Callable[[Any], str | None] | None = None
 
     def accepts(self, value: Any) -> bool:
         if isinstance(value, float) and not math.isfinite(value):
@@ -95,9 +100,13 @@ class Rule:
 
 def setting(*, ge: float | None = None, gt: float | None = None, le: float | None = None, lt: float | None = None,
             choices: Sequence | None = None, valid: Callable[[Any], bool] | None = None, valid_text: str = "",
-            required: bool | Callable[[Any], str | None] = True, option: Callable[[Any], Any] | None = None) -> Any:
-    """A schema field: its annotation is the type, these its range, choices or predicate (see :class:`Rule`)."""
-    rule = Rule(ge, gt, le, lt, tuple(choices) if choices is not None else None, valid, valid_text, required, option)
+            required: bool | Callable[[Any], str | None] = True, option: Callable[[Any], Any] | None = None,
+            problem: Callable[[Any], str | None] | None = None) -> Any:
+    """A schema field: its annotation is the type, these its range, choices or predicate (see :class:`Rule`);
+    ``problem(value)``, where given, says what is wrong with a value of the right type (None: nothing), for a check
+    whose message is more than ``valid_text`` (an env name: the close matches)."""
+    rule = Rule(ge, gt, le, lt, tuple(choices) if choices is not None else None, valid, valid_text, required, option,
+                problem)
     return dataclasses.field(metadata={"rule": rule})
 
 
@@ -167,7 +176,8 @@ def describe_devices() -> str:
 class RunSettings:
     """The keys every recipe has: the task, the budget and the run's bookkeeping (:class:`~torchrl_mbrl.record.Run`)."""
 
-    env: str = setting()  # recipes narrow it to the envs they run
+    # any env name get_task resolves; a recipe refuses the kinds of env it cannot run in its relations()
+    env: str = setting(problem=task_problem, valid_text=TASK_FORMS)
     seed: int = setting(ge=0)
     total_steps: int = setting(ge=1)
     obs_noise: float = setting(ge=0)
@@ -294,6 +304,8 @@ def check_config(config: Mapping | DictConfig, schema: type[S], *, name: str) ->
         converted = _convert(values[key], hints[key], rule)
         if converted is _INVALID:
             problems.append(f"{key}={values[key]!r}: expected {_expected(hints[key], rule)}")
+        elif rule.problem is not None and converted is not None and (problem := rule.problem(converted)) is not None:
+            problems.append(f"{key}={values[key]!r}: {problem}")
         typed[key] = converted
     if not problems:
         instance = schema(**typed)

@@ -1,7 +1,9 @@
 """Run bookkeeping shared by every recipe: results files, logging, progress, checkpoints (the settings: :mod:`torchrl_mbrl.recipe`)."""
 from __future__ import annotations
 
+from torchrl_mbrl.compat import former_names
 from torchrl_mbrl.record.batches import BatchSchedule
+from torchrl_mbrl.record.checkpoint import RunCheckpoint
 from torchrl_mbrl.record.files import DamagedCheckpointError, RunDirBusyError, RunSetupError
 from torchrl_mbrl.record.results import RESULTS_FORMAT, RunResults, final_performance, library_versions
 from torchrl_mbrl.record.run import LOGGERS, METRIC_STREAMS, ResumeSettingsError, Run, RunExistsError, RunInterrupted
@@ -16,6 +18,7 @@ __all__ = [
     "RESULTS_FORMAT",
     "ResumeSettingsError",
     "Run",
+    "RunCheckpoint",
     "RunDirBusyError",
     "RunExistsError",
     "RunInterrupted",
@@ -24,3 +27,7 @@ __all__ = [
     "final_performance",
     "library_versions",
 ]
+
+
+# the former name, for one release: torchrl.checkpoint.Checkpoint is another contract
+__getattr__ = former_names(__name__, Checkpoint=("torchrl_mbrl.record.RunCheckpoint", RunCheckpoint))

@@ -16,13 +16,15 @@ import torch
 from torchrl.data import ReplayBuffer
 from torchrl.envs import EnvBase
 
+from torchrl_mbrl.compat import former_names
 from torchrl_mbrl.envs.transforms import env_state_dict, load_env_state_dict
 from torchrl_mbrl.finite import check_finite
-from torchrl_mbrl.record.files import RunSetupError, load_checkpoint, save_checkpoint
+from torchrl_mbrl.record.files import RunSetupError, load_run_checkpoint, save_checkpoint
 from torchrl_mbrl.record.logs import csv_rows, truncate_csv_logs
 from torchrl_mbrl.record.results import RunResults
 
-__all__ = ["Checkpoint", "RESUMABLE_CHANGES", "ResumeSettingsError", "upgrade_results"]
+__all__ = ["RESUMABLE_CHANGES", "ResumeSettingsError", "RunCheckpoint", "upgrade_results"]
+
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +38,7 @@ class ResumeSettingsError(RunSetupError, ValueError):
     """A resume asked with settings the checkpoint was not run with."""
 
 
-class Checkpoint:
+class RunCheckpoint:
     """``run_dir/checkpoint.pt`` (:mod:`torchrl_mbrl.record.files`: atomic, checksummed, the previous one kept).
 
     :meth:`save` stores the ``state_dict()`` of every object it is given (the value itself without one), the global
@@ -86,7 +88,7 @@ class Checkpoint:
         ``"episode_lost"`` is True where the episode in flight (``"carry"``) cannot be continued."""
         self.collector = collector
         # a damaged checkpoint raises here, before anything is written: the results on disk stay as they were
-        payload = load_checkpoint(self.dir) if self.resume else None
+        payload = load_run_checkpoint(self.dir) if self.resume else None
         if payload is None:
             if self.resume:
                 log.info("resume requested but %s has no checkpoint: starting afresh", self.dir)
@@ -251,3 +253,7 @@ def _expand_buffer_state(state: dict) -> dict:
 def _leaves(tree: dict):
     for v in tree.values():
         yield from _leaves(v) if isinstance(v, dict) else (v,)
+
+
+# the former name, for one release: torchrl.checkpoint.Checkpoint is another contract
+__getattr__ = former_names(__name__, Checkpoint=("torchrl_mbrl.record.RunCheckpoint", RunCheckpoint))

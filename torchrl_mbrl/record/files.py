@@ -3,7 +3,7 @@
 - :class:`RunDirLock`: one live run per directory. The lock is an ``flock`` on ``run_dir/run.lock`` (apart from the
   harness's ``.lock``, which it holds for the whole job): the kernel releases it when the holder dies, so a lock
   left by a killed process is simply taken over.
-- :func:`save_checkpoint` / :func:`load_checkpoint`: ``checkpoint.pt`` written atomically (write, fsync, rename),
+- :func:`save_checkpoint` / :func:`load_run_checkpoint`: ``checkpoint.pt`` written atomically (write, fsync, rename),
   the one before it kept as ``checkpoint.prev.pt``, and both listed with their SHA-256 in ``checkpoint.json``; a
   file whose digest is not listed (a bit flip, a truncation, a foreign file) is refused, not loaded.
 - :class:`SignalGuard`: SIGTERM and Ctrl-C stop a run with an exception it records, and wait while a checkpoint is
@@ -24,8 +24,11 @@ from typing import Any, Iterator
 
 import torch
 
+from torchrl_mbrl.compat import former_names
+
 __all__ = ["DamagedCheckpointError", "RunDirBusyError", "RunDirLock", "RunInterrupted", "RunSetupError", "SignalGuard",
-           "load_checkpoint", "save_checkpoint"]
+           "load_run_checkpoint", "save_checkpoint"]
+
 
 log = logging.getLogger(__name__)
 
@@ -221,7 +224,7 @@ def save_checkpoint(payload: Any, directory: str | os.PathLike, *, env_steps: in
     """Write ``payload`` (``torch.save``) as ``directory/checkpoint.pt``, keeping the one before it as
     ``checkpoint.prev.pt``; ``checkpoint.json`` lists both with their digest and env step. The manifest is
     written before the files rotate (the new file as ``"writing"``), so every checkpoint on disk is always listed,
-    and a rotation cut short is finished by the next :func:`load_checkpoint`."""
+    and a rotation cut short is finished by the next :func:`load_run_checkpoint`."""
     directory = Path(directory)
     newest, previous = directory / CHECKPOINT, directory / PREVIOUS
     tmp = directory / (CHECKPOINT + ".tmp")
@@ -244,7 +247,7 @@ def save_checkpoint(payload: Any, directory: str | os.PathLike, *, env_steps: in
     return newest
 
 
-def load_checkpoint(directory: str | os.PathLike) -> Any | None:
+def load_run_checkpoint(directory: str | os.PathLike) -> Any | None:
     """The payload of ``directory/checkpoint.pt`` after checking its digest against ``checkpoint.json``; None
     when the run has no checkpoint. A checkpoint written before checksums existed (no manifest at all) loads
     unverified, with a warning; the next save lists it.
@@ -300,3 +303,7 @@ def _damaged(directory: Path, reason: str, manifest: dict) -> str:
             choices += (f", or resume from the previous checkpoint (env step {entry.get('env_steps')}): "
                         f"mv '{previous}' '{directory / CHECKPOINT}' and run again with resume=true")
     return f"cannot resume: {reason}; results.json is kept as it was. Choices: {choices}"
+
+
+# the former name, for one release: torchrl.render.checkpoint.load_checkpoint loads a file; this reads a run's
+__getattr__ = former_names(__name__, load_checkpoint=(f"{__name__}.load_run_checkpoint", load_run_checkpoint))

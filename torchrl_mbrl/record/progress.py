@@ -5,7 +5,10 @@ import logging
 import time
 from typing import Any
 
-from tqdm.auto import tqdm
+try:
+    from tqdm.auto import tqdm
+except ModuleNotFoundError:  # a core install (tqdm comes with the 'recipes' extra): log lines instead of a bar
+    tqdm = None
 
 __all__ = ["RunProgress"]
 
@@ -24,13 +27,13 @@ class RunProgress:
     Args:
         total: the run's env-step budget.
         desc: the bar's label.
-        show: draw a bar (off: log lines, e.g. without a terminal).
+        show: draw a bar (off: log lines, e.g. without a terminal; log lines also where tqdm is not installed).
         initial: the env steps already done (a resumed run).
     """
 
     def __init__(self, *, total: int, desc: str, show: bool, initial: int = 0, refresh_s: float = 0.25,
                  log_every_s: float = 30.0):
-        self.total, self.desc, self.show = total, desc, show
+        self.total, self.desc, self.show = total, desc, show and tqdm is not None
         self.refresh_s, self.log_every_s = refresh_s, log_every_s
         self.bar = None
         self.env_steps = initial  # the run's recorded position

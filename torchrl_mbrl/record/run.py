@@ -20,9 +20,10 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import WandbLogger
 
+from torchrl_mbrl.extras import require
 from torchrl_mbrl.progress import add_listener, remove_listener
 from torchrl_mbrl.record.batches import BatchSchedule
-from torchrl_mbrl.record.checkpoint import RESUMABLE_CHANGES, Checkpoint, ResumeSettingsError, upgrade_results
+from torchrl_mbrl.record.checkpoint import RESUMABLE_CHANGES, ResumeSettingsError, RunCheckpoint, upgrade_results
 from torchrl_mbrl.record.episodes import EpisodeLog, play_episodes
 from torchrl_mbrl.record.files import RunDirLock, RunInterrupted, RunSetupError, SignalGuard
 from torchrl_mbrl.record.logs import CSVLog
@@ -69,6 +70,7 @@ def make_logger(kind: str, run_dir: Path, results: RunResults, project: str, gro
         return CSVLog(exp_name="logs", log_dir=str(run_dir))
     if mode not in ("offline", "online"):
         raise ValueError(f"unknown wandb_mode {mode!r}; valid: offline, online")
+    require("wandb", "wandb", what="logger=wandb")  # TorchRL's WandbLogger would name no extra
     name = f"{results.algorithm}-{results.env}-seed{results.seed}"
     # one wandb run per run folder, the same across resumes (variants and sweeps share names, not folders)
     return WandbLogger(exp_name=name, save_dir=str(run_dir), project=project, group=group, offline=mode == "offline",
@@ -79,7 +81,7 @@ class Run:
     """Everything a recipe records, in one run directory::
 
         run_dir/results.json       the shared results file (RunResults, strict JSON), rewritten as episodes finish
-        run_dir/checkpoint.pt      the latest checkpoint, for resume=True (:class:`~torchrl_mbrl.record.checkpoint.Checkpoint`)
+        run_dir/checkpoint.pt      the latest checkpoint, for resume=True (:class:`~torchrl_mbrl.record.checkpoint.RunCheckpoint`)
         run_dir/run.lock           the pid of the live run; a second process on the folder is refused
         run_dir/logs/scalars/...   CSV logs, ``step,value`` per metric (TorchRL's CSVLogger), or run_dir/wandb for wandb
 
@@ -93,7 +95,7 @@ class Run:
                 run.end_of_batch(state)             # checkpoint when due
             return run.close(collector, state)
 
-    Its parts: :class:`~torchrl_mbrl.record.checkpoint.Checkpoint` (:meth:`checkpoint`, :meth:`restore`),
+    Its parts: :class:`~torchrl_mbrl.record.checkpoint.RunCheckpoint` (:meth:`checkpoint`, :meth:`restore`),
     :class:`~torchrl_mbrl.record.episodes.EpisodeLog` (:meth:`record`), :class:`~torchrl_mbrl.record.batches.BatchSchedule`
     (:meth:`collect`), :class:`~torchrl_mbrl.record.timing.PhaseTimer` (:meth:`timed`) and
     :class:`~torchrl_mbrl.record.progress.RunProgress` (moved per action of :meth:`time_actions`'s policy).
@@ -140,7 +142,7 @@ class Run:
         self.resume, self.checkpoint_every = resume, checkpoint_every
         self.results = RunResults(algorithm, env, int(seed), config=dict(config or {}), total_steps=int(total_steps),
                                   versions=library_versions(), metric_stream=metric_stream)
-        self._checkpoint = Checkpoint(self.dir, resume=resume)
+        self._checkpoint = RunCheckpoint(self.dir, resume=resume)
         self._next_checkpoint = checkpoint_every or None
         self._episodes = EpisodeLog()
         self._elapsed, self._started = 0.0, time.perf_counter()
@@ -278,7 +280,7 @@ class Run:
         return self._next_checkpoint is not None and self.env_steps >= self._next_checkpoint
 
     def checkpoint(self, state: dict[str, Any]) -> None:
-        """Save ``state`` (:meth:`Checkpoint.save`) with the run's position; a NaN or an inf in a module or an
+        """Save ``state`` (:meth:`RunCheckpoint.save`) with the run's position; a NaN or an inf in a module or an
         optimiser raises ``NonFiniteError`` and saves nothing. A SIGTERM or Ctrl-C waits until the files are written."""
         position = {"results": self.results, "carry": self._episodes.state_dict(), "elapsed": self.elapsed,
                     # taken with the elapsed time: their sum stays below it
@@ -292,7 +294,7 @@ class Run:
         self._signals.raise_deferred()
 
     def restore(self, state: dict[str, Any], collector=None) -> bool:
-        """Load the checkpoint into ``state``'s objects (:meth:`Checkpoint.load`: values without ``load_state_dict``
+        """Load the checkpoint into ``state``'s objects (:meth:`RunCheckpoint.load`: values without ``load_state_dict``
         are replaced in ``state``; ``collector``, over the env in ``state``, goes on exactly where the checkpoint
         left off) and the run's position; False if there is none or resume is off.
 

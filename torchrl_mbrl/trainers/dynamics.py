@@ -135,7 +135,13 @@ class DynamicsTrainer:
             ``done_key``. Windows, not transitions, are split into training and hold-out (overlapping
             windows share transitions); validation scores the first transition of each hold-out window.
         observation_key / action_key / next_observation_key / reward_key / done_key: the replay buffer's
-            entries (the reward is read for a model with a reward head only).
+            entries (the reward is read for a model with a reward head only); the first four default to the
+            model's (``EnsembleWorldModel(..., observation_key="obs")``), as do the default loss's.
+
+    Rows that carry an autograd graph (``requires_grad``: imagined rollouts of a ``ModelEnv(...,
+    differentiable=True)``, or a policy's outputs stored without ``torch.no_grad()``) are refused with the cause
+    and the fix rather than detached: such a buffer keeps every rollout's graph alive and hands it to every
+    learner that samples it, so the fix belongs where the data is stored (``rb.extend(td.detach())``).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -171,10 +177,10 @@ class DynamicsTrainer:
         logger=None,
         seed: int | None = None,
         slice_len: int = 1,
-        observation_key: NestedKey = "observation",
-        action_key: NestedKey = "action",
-        next_observation_key: NestedKey = ("next", "observation"),
-        reward_key: NestedKey = ("next", "reward"),
+        observation_key: NestedKey | None = None,
+        action_key: NestedKey | None = None,
+        next_observation_key: NestedKey | None = None,
+        reward_key: NestedKey | None = None,
         done_key: NestedKey = ("next", "done"),
     ):
         if not 0 <= holdout_ratio < 1:
@@ -205,8 +211,15 @@ class DynamicsTrainer:
             self.generator.manual_seed(seed)
         else:
             self.generator.seed()
-        self.keys = (observation_key, action_key, next_observation_key)
-        self.reward_key = reward_key if getattr(model, "learns_reward", False) else None
+        # the model's keys unless given: a rename on the model is the only one needed
+        given = {"observation": observation_key, "action": action_key, "next_observation": next_observation_key,
+                 "reward": reward_key}
+        defaults = {"observation": "observation", "action": "action", "next_observation": ("next", "observation"),
+                    "reward": ("next", "reward")}
+        keys = {name: key if key is not None else getattr(model, f"{name}_key", defaults[name])
+                for name, key in given.items()}
+        self.keys = (keys["observation"], keys["action"], keys["next_observation"])
+        self.reward_key = keys["reward"] if getattr(model, "learns_reward", False) else None
         self.slice_len, self.done_key = slice_len, done_key
         self.total_epochs = 0  # across fits: the logger's x axis
 
@@ -228,6 +241,13 @@ class DynamicsTrainer:
         if newest is not None:
             fresh = self._rows(newest)
             rows = fresh if rows is None else torch.cat([rows, fresh.to(rows.device)])
+        graph = [key for key in self._row_keys() if rows.get(key).requires_grad]
+        if graph:
+            raise ValueError(
+                f"the transitions' {graph} carry an autograd graph (requires_grad), which fitting would backpropagate "
+                "into; store detached data: rb.extend(td.detach()), roll out under torch.no_grad(), or imagine with "
+                "ModelEnv(..., differentiable=False) (the default)"
+            )
         bad = nonfinite_rows(rows, self._row_keys())
         if bool(bad.any()):
             raise ValueError(

@@ -12,10 +12,12 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.objectives import ClipPPOLoss, LossModule, ValueEstimators
 
+from torchrl_mbrl.compat import former_names
 from torchrl_mbrl.finite import check_finite
 from torchrl_mbrl.trainers.dynamics import nonfinite_rows
 
-__all__ = ["ON_POLICY_KEYS", "PPOTrainer", "estimate_advantages", "tainted_steps"]
+__all__ = ["ON_POLICY_KEYS", "PPOUpdater", "estimate_advantages", "tainted_steps"]
+
 
 log = logging.getLogger(__name__)
 ON_POLICY_KEYS: tuple[NestedKey, ...] = ("observation", "action", ("next", "observation"), ("next", "reward"))
@@ -84,7 +86,7 @@ def estimate_advantages(
     return (flat[~tainted.reshape(-1)] if rejected else flat), rejected
 
 
-class PPOTrainer:
+class PPOUpdater:
     """One PPO update per on-policy batch: TorchRL's ``ClipPPOLoss`` and ``GAE``, with MBBL's schedule.
 
     GAE over the batch (time the last batch dimension), then ``max(epochs, value_epochs)`` passes over
@@ -102,7 +104,9 @@ class PPOTrainer:
         actor: a probabilistic actor writing ``action_log_prob`` (e.g. ``gaussian_actor``).
         critic: a value network writing ``state_value``.
 
-    ``state_dict()`` holds both optimisers (the networks are the caller's).
+    ``state_dict()`` holds both optimisers (the networks are the caller's). It is one update, not a training
+    loop (TorchRL's ``torchrl.trainers.algorithms.PPOTrainer`` is); ``PPOTrainer``, its former name, is a
+    deprecated alias for one release.
     """
 
     def __init__(
@@ -184,3 +188,7 @@ class PPOTrainer:
     def load_state_dict(self, state: dict) -> None:
         self.optim_actor.load_state_dict(state["optim_actor"])
         self.optim_critic.load_state_dict(state["optim_critic"])
+
+
+# the former name, for one release: torchrl.trainers.algorithms.PPOTrainer is a whole training loop
+__getattr__ = former_names(__name__, PPOTrainer=("torchrl_mbrl.trainers.PPOUpdater", PPOUpdater))
