@@ -64,6 +64,7 @@ def crash_recipes(tmp_path: Path) -> Path:
         "progress: false\nhydra: {run: {dir: '${run_dir}'}, output_subdir: null}\n")
     (folder / "crash.py").write_text(
         "import hydra\nfrom dataclasses import dataclass\n"
+        "import torchrl_mbrl.suite  # the suite's env names\n"
         "from torchrl_mbrl.recipe import RunSettings, check_config, exit_on_config_error\n\n"
         "@dataclass\nclass CrashSettings(RunSettings):\n    pass\n\n"
         "def configure(cfg, command_line=()):\n    return check_config(cfg, CrashSettings, name='crash')\n\n"
