@@ -415,9 +415,8 @@ class ModelEnv(ModelBasedEnvBase):
         if isinstance(policy, RandomPolicy) and batch and policy.action_spec.shape == self.action_spec.shape:
             # the spec describes one row; TorchRL's RandomPolicy would draw a single action for the whole batch
             policy = RandomPolicy(policy.action_spec.expand(*batch, *policy.action_spec.shape))
-        grad = contextlib.nullcontext() if self.differentiable else torch.no_grad()
         try:
-            with grad:
+            with self._graph():
                 return super().rollout(max_steps, policy, *args, break_when_any_done=break_when_any_done, **kwargs)
         except RuntimeError as err:
             if "batch dimension mismatch" not in str(err) or not batch:
@@ -429,10 +428,12 @@ class ModelEnv(ModelBasedEnvBase):
 
     def step(self, tensordict: TensorDictBase) -> TensorDictBase:
         """``EnvBase.step``, without an autograd graph unless ``differentiable=True``."""
-        if self.differentiable or not torch.is_grad_enabled():
+        with self._graph():
             return super().step(tensordict)
-        with torch.no_grad():
-            return super().step(tensordict)
+
+    def _graph(self) -> contextlib.AbstractContextManager:
+        """Where imagination runs: under ``no_grad`` unless ``differentiable=True`` keeps the autograd graph."""
+        return contextlib.nullcontext() if self.differentiable else torch.no_grad()
 
     def _missing(self, tensordict: TensorDictBase, key: NestedKey):
         what = "observation_key" if key == self._obs_key else "action_key"
@@ -476,10 +477,8 @@ class ModelEnv(ModelBasedEnvBase):
             ``(*B,)`` returns (sum over steps of ``gamma^t r_t`` under the termination handling), and the
             trajectory if asked for; without an autograd graph unless the env is ``differentiable``.
         """
-        if not self.differentiable and torch.is_grad_enabled():
-            with torch.no_grad():
-                return self._imagine(observation, actions, gamma, members, generator, return_trajectory)
-        return self._imagine(observation, actions, gamma, members, generator, return_trajectory)
+        with self._graph():
+            return self._imagine(observation, actions, gamma, members, generator, return_trajectory)
 
     def _imagine(self, observation, actions, gamma, members, generator, return_trajectory):
         if self._model_dtype is not None and observation.dtype != self._model_dtype:
